@@ -215,7 +215,8 @@ def sample_posterior(
         M = np.zeros((max(n_act, 1), w_words), np.uint64)
         chain_trace = []
 
-        def run(n_sweeps: int, every: int, n_keep: int):
+        def run(n_sweeps: int, every: int, n_keep: int, labels=labels, M=M, state=state,
+                chain_trace=chain_trace):
             out_l = np.zeros((n_keep, n_act), np.int64)
             out_c = np.zeros((n_keep, 8), np.int64)
             trace = np.zeros(n_sweeps)
