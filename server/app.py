@@ -1,0 +1,95 @@
+"""The application factory: settings in, a FastAPI app out; nothing is built at import time.
+
+The lifespan handler opens the store, brings back the stored sessions, starts the 3-D view
+(if enabled) and, on the way out, stops every session loop and the robot process.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.db import Store
+from server.robot_process import RobotError
+from server.routers import actions, labels, live, sessions
+from server.sessions import Refused, SessionManager
+from server.settings import Settings
+from server.version import code_version
+
+log = logging.getLogger("nudge.app")
+#: request bodies above this are refused (413) before they are parsed
+MAX_BODY_BYTES = 32 * 1024 * 1024
+
+
+def create_app(settings: Settings) -> FastAPI:
+    """The Nudge service for these settings (which must carry an operator token)."""
+    if not settings.operator_token:
+        raise ValueError("settings need an operator token (Settings.with_token())")
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        store = Store(settings.db_path())
+        manager = SessionManager(settings, store)
+        app.state.store = store
+        app.state.manager = manager
+        app.state.viewer = None
+        if settings.viewer:
+            from server.viewer import Viewer
+
+            viewer = Viewer(settings.viser_host, settings.viser_port, manager)
+            viewer.start()
+            app.state.viewer = viewer
+        await manager.restore()
+        try:
+            yield
+        finally:
+            await manager.close()
+            if app.state.viewer is not None:
+                app.state.viewer.stop()
+            store.close()
+
+    app = FastAPI(
+        title="Nudge",
+        version=code_version(),
+        description="Interactive perception: push to segment, turn to recognise.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+
+    @app.exception_handler(Refused)
+    async def refused(_: Request, exc: Refused) -> JSONResponse:
+        return JSONResponse({"detail": exc.message}, status_code=exc.status)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own handler echoes the input, and an input holding NaN cannot be written
+        # as JSON (a 500): answer with the location and message only.
+        errors = [
+            {"loc": [str(p) for p in e.get("loc", ())], "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
+            for e in exc.errors()
+        ]
+        first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
+        where = ".".join(first["loc"][1:]) or "body"
+        return JSONResponse({"detail": f"{where}: {first['msg']}", "errors": errors}, status_code=422)
+
+    @app.exception_handler(RobotError)
+    async def robot_error(_: Request, exc: RobotError) -> JSONResponse:
+        return JSONResponse({"detail": f"robot: {exc}"}, status_code=503)
+
+    @app.middleware("http")
+    async def bound_body(request: Request, call_next):  # type: ignore[no-untyped-def]
+        length = request.headers.get("content-length")
+        if length is not None and (not length.isdigit() or int(length) > MAX_BODY_BYTES):
+            return JSONResponse({"detail": "request body too large"}, status_code=413)
+        return await call_next(request)
+
+    for r in (sessions.router, actions.router, labels.router, live.router):
+        app.include_router(r)
+    app.mount("/static", StaticFiles(directory=str(live.WEB_DIR)), name="static")
+    return app

@@ -1,0 +1,111 @@
+"""The beliefs behind a session: posterior samples, proposals ranked by information gain, and
+quality per log prefix. Blocking functions, run by the session in a worker thread: the
+sampler's and MI's compiled loops are `nogil`, so the event loop keeps serving meanwhile.
+
+Randomness: one root seed per session; the stream for the posterior after t actions is
+`SeedSequence(seed, spawn_key=(0, t))` and for mutual information `(1, t)`, so the posterior
+of a prefix (what `/quality` reports) is the same whenever and wherever it is recomputed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.segmentation.gibbs import GibbsConfig, sample_posterior
+from core.segmentation.interaction_log import InteractionLog
+
+STREAM_POSTERIOR, STREAM_MI = 0, 1
+#: samples kept for the 3-D view's cycling colouring
+VIEW_SAMPLES = 24
+
+
+def stream(seed: int, kind: int, t: int) -> np.random.Generator:
+    """The generator of stream `kind` after t actions of a session with root seed `seed`."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(kind, t)))
+
+
+@dataclass(frozen=True)
+class Belief:
+    """What the sampler says after `t` actions.
+
+    coassignment (N, N) pair probabilities; consensus (N,) labels; uncertainty (N,) in [0, 1];
+    samples (S', N) a few posterior samples for display; gains: (part, MI in nats) ranked best
+    first over the candidate parts; seconds: wall time."""
+
+    t: int
+    coassignment: np.ndarray
+    consensus: np.ndarray
+    uncertainty: np.ndarray
+    samples: np.ndarray
+    gains: list[tuple[int, float]]
+    seconds: float
+
+
+def gibbs_config(samples: int) -> GibbsConfig:
+    return GibbsConfig(n_samples=samples)
+
+
+def belief(
+    log: InteractionLog,
+    seed: int,
+    samples: int,
+    candidates: list[int] | None,
+) -> Belief:
+    """Posterior after the whole log, and (if `candidates`) the parts ranked by the mutual
+    information between their push's outcome and the segmentation (the paper's Eq. 5)."""
+    t0 = time.perf_counter()
+    t = log.n_steps
+    post = sample_posterior(log, gibbs_config(samples), stream(seed, STREAM_POSTERIOR, t))
+    gains: list[tuple[int, float]] = []
+    if candidates:
+        from core.segmentation.mutual_information import mutual_information
+
+        cand = np.asarray(candidates, np.int64)
+        mi = np.asarray(mutual_information(post, cand, stream(seed, STREAM_MI, t)), float)
+        # A NaN gain would make the ranking arbitrary: treat it as no gain, ranked last;
+        # ties go to the lower part id (as core.segmentation.policy.rank_pushes).
+        key = np.where(np.isfinite(mi), mi, -np.inf)
+        order = np.lexsort((cand, -key))
+        gains = [(int(cand[i]), float(mi[i]) if np.isfinite(mi[i]) else 0.0) for i in order]
+    labels = np.asarray(post.labels)
+    step = max(1, len(labels) // VIEW_SAMPLES)
+    return Belief(
+        t=t,
+        coassignment=np.asarray(post.coassignment(), float),
+        consensus=np.asarray(post.consensus(), np.int64),
+        uncertainty=np.asarray(post.uncertainty(), float),
+        samples=labels[::step][:VIEW_SAMPLES].copy(),
+        gains=gains,
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def prefix_coassignment(log: InteractionLog, seed: int, samples: int, t: int) -> tuple[np.ndarray, float]:
+    """(N, N) coassignment and mean uncertainty of the posterior after the first t actions."""
+    prefix = log.prefix(t)
+    post = sample_posterior(prefix, gibbs_config(samples), stream(seed, STREAM_POSTERIOR, t))
+    return np.asarray(post.coassignment(), float), float(np.mean(post.uncertainty()))
+
+
+def fowlkes_mallows_at(
+    coassignment: np.ndarray, labels: dict[int, object], born: np.ndarray
+) -> float | None:
+    """Eq. 4 of the majority pairs against the labels, over labelled parts born by then.
+
+    None when fewer than two such parts are labelled (there is no pair to judge)."""
+    n = coassignment.shape[0]
+    mask = np.zeros(n, bool)
+    gt: list[object] = [None] * n
+    for part, label in labels.items():
+        if 0 <= part < n:
+            gt[part] = label
+            mask[part] = bool(born[part])
+    if mask.sum() < 2:
+        return None
+    from core.segmentation.quality import fowlkes_mallows
+
+    value = float(fowlkes_mallows(coassignment, gt, mask))
+    return value if np.isfinite(value) else None

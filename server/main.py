@@ -1,0 +1,37 @@
+"""`nudge serve`: the REST API and dashboard (uvicorn) plus the 3-D view (viser)."""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from server.settings import Settings, settings_from_args
+
+
+def serve(args: Any) -> int:
+    """Run until interrupted. args: host, port, viser_port, db, robot, scene, seed (None =
+    not given). Bad settings raise ValueError (exit status 2)."""
+    import uvicorn
+
+    from server.app import create_app
+    from server.sessions import ROBOT_FACTORIES
+
+    settings: Settings = settings_from_args(args)
+    if settings.robot not in ROBOT_FACTORIES and settings.robot != "none" and ":" not in settings.robot:
+        raise ValueError(
+            f"unknown robot {settings.robot!r}: use 'sim', 'synthetic', 'none' or 'module:Factory'"
+        )
+    settings, generated = settings.with_token()
+    app = create_app(settings)
+    host = settings.host
+    shown = f"[{host}]" if ":" in host else host
+    print(f"Nudge dashboard: http://{shown}:{settings.port}/", file=sys.stderr, flush=True)
+    if settings.viewer:
+        print(f"3-D view: http://{settings.viser_host}:{settings.viser_port}/", file=sys.stderr, flush=True)
+    print(f"database: {settings.db_path()}", file=sys.stderr, flush=True)
+    if generated:
+        print(f"operator token: {settings.operator_token}", file=sys.stderr, flush=True)
+    else:
+        print("operator token: from NUDGE_OPERATOR_TOKEN", file=sys.stderr, flush=True)
+    uvicorn.run(app, host=host, port=settings.port, log_level="warning", ws="websockets")
+    return 0

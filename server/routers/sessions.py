@@ -1,0 +1,66 @@
+"""/api/sessions: create, list, read, delete; the mode; the latched stop."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response
+
+from server.deps import ManagerDep, Operator, SessionDep
+from server.schemas import ModeChange, PartsOut, SessionCreate, SessionOut
+
+router = APIRouter(prefix="/api/sessions", tags=["sessions"])
+
+
+@router.post("", status_code=201, response_model=SessionOut, dependencies=[Operator])
+async def create_session(body: SessionCreate, manager: ManagerDep) -> dict:
+    """A new session; cheap (the robot starts on first use); 429 past the live limit."""
+    s = await manager.create(body.kind, body.scene, body.seed, body.mode)
+    return s.state()
+
+
+@router.get("", response_model=list[SessionOut])
+async def list_sessions(manager: ManagerDep) -> list[dict]:
+    return [s.state() for s in manager.sessions.values()]
+
+
+@router.get("/{session_id}", response_model=SessionOut)
+async def get_session(session: SessionDep) -> dict:
+    return session.state()
+
+
+@router.delete("/{session_id}", status_code=204, dependencies=[Operator])
+async def delete_session(session: SessionDep, manager: ManagerDep) -> Response:
+    await manager.delete(session.id)
+    return Response(status_code=204)
+
+
+@router.put("/{session_id}/mode", response_model=SessionOut, dependencies=[Operator])
+async def set_mode(body: ModeChange, session: SessionDep) -> dict:
+    """manual (each proposal waits), auto (acts while an operator page is connected), paused."""
+    await session.set_mode(body.mode)
+    return session.state()
+
+
+@router.post("/{session_id}/stop", response_model=SessionOut)
+async def stop(session: SessionDep) -> dict:
+    """Latch the stop (anyone may): the push under way halts; nothing moves until reset."""
+    await session.stop()
+    return session.state()
+
+
+@router.post("/{session_id}/stop/reset", response_model=SessionOut, dependencies=[Operator])
+async def reset_stop(session: SessionDep) -> dict:
+    await session.reset_stop()
+    return session.state()
+
+
+@router.get("/{session_id}/parts", response_model=PartsOut)
+async def parts(session: SessionDep) -> dict:
+    """The parts known so far, with label, consensus object and uncertainty."""
+    ps = session.parts()
+    return {"parts": ps, "unlabelled": sum(1 for p in ps if p["label"] is None)}
+
+
+@router.get("/{session_id}/steps", response_model=list[dict])
+async def steps(session: SessionDep) -> list[dict]:
+    """The step log: every action and rescan, oldest first."""
+    return session.steps

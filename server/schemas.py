@@ -1,0 +1,202 @@
+"""Request and response models of the REST API (the page's code is written against these).
+
+Inputs forbid unknown fields and refuse NaN and infinity, so nothing that could poison a later
+read ever reaches the store. Outputs are separate models: what the server promises to send.
+Part ids are the indices of the interaction log and never change; directions are unit vectors
+in the robot frame; viewpoints are [elevation, azimuth] in degrees.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+
+Kind = Literal["segmentation", "recognition"]
+Mode = Literal["manual", "auto", "paused"]
+StepSource = Literal["approve", "override", "policy", "rescan", "import"]
+#: A ground-truth label: an object number or name (strings are trimmed, 1..64 characters).
+Label = Annotated[int, Field(ge=-(2**31), le=2**31 - 1)] | Annotated[
+    str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64)
+]
+ProposalId = Annotated[str, StringConstraints(min_length=1, max_length=64)]
+SceneName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1)]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, str_max_length=4096)
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+# ---------------------------------------------------------------------------------- inputs
+
+
+class SessionCreate(_In):
+    """A new session; the robot is only started when the session first needs it."""
+
+    kind: Kind = "segmentation"
+    scene: SceneName | None = None
+    seed: Seed | None = None
+    mode: Mode = "manual"
+
+
+class ProposalDecision(_In):
+    """Approve or reject exactly this proposal (its id ties it to the state it was made for)."""
+
+    proposal_id: ProposalId
+
+
+class Override(_In):
+    """The operator's own action.
+
+    segmentation: `part` (an id) and optionally `direction` (unit vector, robot frame; default
+    the part's estimated surface normal). recognition: `viewpoint` [elevation, azimuth] in
+    degrees, elevation in [-90, 90].
+    """
+
+    part: Annotated[int, Field(ge=0, le=1_000_000)] | None = None
+    direction: tuple[float, float, float] | None = None
+    viewpoint: tuple[
+        Annotated[float, Field(ge=-90.0, le=90.0)], Annotated[float, Field(ge=-360.0, le=360.0)]
+    ] | None = None
+
+
+class ModeChange(_In):
+    mode: Mode
+
+
+class GroundTruthUpdate(_In):
+    """segmentation: `labels` {"<part id>": label or null (null removes)} merged into what is
+    there; recognition: `object`, the name of the object in the hand."""
+
+    labels: dict[Annotated[str, StringConstraints(pattern=r"^[0-9]{1,7}$")], Label | None] | None = (
+        Field(default=None, max_length=10_000)
+    )
+    object: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64)] | None = None
+
+
+class ViewFocus(_In):
+    """Which session the 3-D view shows."""
+
+    session_id: Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{1,32}$")]
+
+
+# --------------------------------------------------------------------------------- outputs
+
+
+class Message(_Out):
+    detail: str
+
+
+class SessionOut(_Out):
+    """One session's state."""
+
+    id: str
+    kind: Kind
+    scene: str | None
+    seed: int
+    mode: Mode
+    stopped: bool = Field(description="the latched stop is set; only reset (with the token) clears it")
+    stop_reason: str | None
+    n_steps: int = Field(description="actions done (pushes or rotations); rescans not counted")
+    n_parts: int = Field(description="parts known so far (0 before the robot first looked)")
+    source: Literal["robot", "import"]
+    robot_started: bool
+    status: Literal["idle", "thinking", "acting", "error"]
+    error: str | None
+    labelled: int
+    operator_pages: int
+    created: float = Field(description="seconds since the epoch")
+
+
+class Candidate(_Out):
+    """A possible action with its expected information gain (mutual information, nats)."""
+
+    part: int | None = None
+    direction: list[float] | None = None
+    viewpoint: list[float] | None = None
+    gain: float
+
+
+class ProposalOut(_Out):
+    proposal_id: str
+    session_id: str
+    made_at_step: int = Field(description="n_steps when it was made; stale once a step is done")
+    target: Candidate
+    alternatives: list[Candidate] = Field(description="the runners-up, best first")
+    status: Literal["open", "used", "rejected", "stale"]
+
+
+class StepOut(_Out):
+    t: int = Field(description="0-based index of this entry in the session's step list")
+    source: StepSource
+    action: int | None = Field(description="pushed part (segmentation) or None (rescan)")
+    viewpoint: list[float] | None = None
+    direction: list[float] | None = None
+    observed: list[int | None] = Field(description="1 moved, 0 still, null not seen")
+    new_parts: list[int]
+    proposal_id: str | None
+    at: float
+
+
+class StepResult(_Out):
+    session: SessionOut
+    step: StepOut
+
+
+class PartOut(_Out):
+    id: int
+    centre: list[float] | None
+    normal: list[float] | None
+    reachable: bool
+    born: int
+    label: int | str | None
+    consensus: int | None
+    uncertainty: float | None
+
+
+class PartsOut(_Out):
+    parts: list[PartOut]
+    unlabelled: int
+
+
+class GroundTruthOut(_Out):
+    labels: dict[str, int | str] = Field(description="part id -> label, labelled parts only")
+    object: str | None = None
+
+
+class QualityOut(_Out):
+    """Quality per step, index 0 = before any action.
+
+    segmentation: Fowlkes-Mallows (Eq. 4) of the posterior after each log prefix against the
+    labels, over the parts labelled and born by then (null without two labelled parts);
+    `entropy` is the mean per-part uncertainty of that posterior. recognition: the true
+    object's probability and the entropy of P(object), in nats."""
+
+    kind: Kind
+    steps: list[int]
+    fowlkes_mallows: list[float | None] | None = None
+    true_probability: list[float | None] | None = None
+    entropy: list[float | None]
+    labelled: int
+
+
+class ConfigOut(_Out):
+    version: str
+    viser_url: str | None
+    robot: str
+    kinds: list[Kind]
+    max_live_sessions: int
+
+
+def finite_or_none(x: Any) -> float | None:
+    """A float for JSON, None where a computation produced NaN or infinity."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if v == v and v not in (float("inf"), float("-inf")) else None
