@@ -1,0 +1,222 @@
+"""Choosing the next viewpoint (Sec. V-B): expected entropy (Eq. 16-20), the variance
+criterion (Eq. 21-22), and a random planner, searched on a recursive 9 x 14 raster.
+
+Both criteria look at the `n_heaviest` (300) heaviest particles, moved by the candidate
+action (Eq. 11 without noise), and at the features the view maps expect there. For speed the
+features are projected on their leading principal components (`PlanningMaps`, computed once
+per library); squared distances in that space approximate the full ones.
+
+Departures from the printed equations (the evident intent is implemented):
+- Eq. (21) sums signed differences z_i - z_j, which cancel to zero for a symmetric kappa.
+  The criterion is the variance across hypotheses, so here the pairs contribute squared
+  distances ||z_i - z_j||^2, weighted by the particle weights: D = sum_ij w_i w_j
+  kappa_ij ||z_i - z_j||^2, computed in O(N D) from per-object sums.
+- Eq. (22) gives alpha to i = j, but its text gives alpha to pairs on *different objects*
+  and beta to pairs on the same object; kappa here follows the text.
+- Eq. (18) carries a spurious minus sign (entropies are positive); E[H] here is the
+  weighted mean of the entropies. Observations z_m are the expected views of the heaviest
+  particles after the move, each with probability proportional to its weight (the paper's
+  p(z_m | a) = 1/M for z_m drawn from the particles).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.special import logsumexp
+
+from core.recognition.particle_filter import FilterConfig, FilterState, entropy, probabilities
+from core.recognition.view_map import ViewMaps
+from core.recognition.view_sphere import ViewRegion, normalize
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Settings of the viewpoint planners.
+
+    criterion: "variance" (Eq. 21-22), "entropy" (Eq. 16-20) or "random".
+    n_heaviest: particles the criteria look at (the paper: 300).
+    grid: (n_el, n_az) of the raster (the paper: 9 x 14), refined recursively around the best
+        cell until a cell is at most `resolution_deg` wide (the paper: +-1 degree).
+    alpha, beta: kappa of Eq. (22) for pairs on different objects / on the same object.
+    n_observations: at most this many sampled observations z_m for the expected entropy.
+    n_alternatives: ranked alternatives reported beside the proposal.
+    """
+
+    criterion: Literal["variance", "entropy", "random"] = "variance"
+    n_heaviest: int = 300
+    grid: tuple[int, int] = (9, 14)
+    resolution_deg: float = 1.0
+    max_levels: int = 4
+    alpha: float = 1.0
+    beta: float = 0.1
+    n_observations: int = 100
+    n_alternatives: int = 5
+
+    def __post_init__(self) -> None:
+        if self.criterion not in ("variance", "entropy", "random"):
+            raise ValueError(f"unknown planner criterion {self.criterion!r}")
+        if self.n_heaviest < 1 or self.grid[0] < 1 or self.grid[1] < 1:
+            raise ValueError("the planner needs particles and a non-empty raster")
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """The chosen viewpoint (2,) degrees and its score (expected information gain in nats for
+    the entropy criterion, D of Eq. 21 for the variance criterion, 0 for random), plus ranked
+    alternatives (A, 2) with their scores (A,) from the first raster."""
+
+    viewpoint: np.ndarray
+    score: float
+    alternatives: np.ndarray
+    alternative_scores: np.ndarray
+    criterion: str
+
+
+class PlanningMaps:
+    """View maps projected on their leading principal components, for fast planning.
+
+    maps: the library's ViewMaps; n_components: kept dimensions. Only learned cells enter the
+    principal axes.
+    """
+
+    def __init__(self, maps: ViewMaps, n_components: int = 32) -> None:
+        flat = maps.features[maps.learned].astype(np.float64)
+        if flat.shape[0] == 0:
+            raise ValueError("the view maps have no learned cell")
+        mean = flat.mean(axis=0)
+        _, _, vt = np.linalg.svd(flat - mean, full_matrices=False)
+        basis = vt[: min(n_components, vt.shape[0])].T  # (D, P)
+        self.maps = maps
+        self.mean = mean.astype(np.float32)
+        self.basis = basis.astype(np.float32)
+        proj = (maps.features - self.mean) @ self.basis
+        self.projected = ViewMaps(maps.grid, np.ascontiguousarray(proj, dtype=np.float32), maps.learned)
+
+
+def heaviest(state: FilterState, n: int) -> np.ndarray:
+    """Indices of the n heaviest particles (all when there are fewer)."""
+    if n >= len(state.log_weights):
+        return np.arange(len(state.log_weights))
+    return np.argpartition(-state.log_weights, n - 1)[:n]
+
+
+def _moved(state: FilterState, idx: np.ndarray, current_deg: np.ndarray, candidates_deg: np.ndarray) -> np.ndarray:
+    """Particles idx moved by the actions current -> candidate: (C, n, 2) degrees."""
+    d_el = candidates_deg[:, 0] - current_deg[0]
+    d_az = np.mod(candidates_deg[:, 1] - current_deg[1] + 180.0, 360.0) - 180.0
+    a = np.stack([d_el, d_az], axis=-1)  # (C, 2)
+    return normalize(state.viewpoints[idx][None, :, :] + a[:, None, :])
+
+
+def variance_scores(state: FilterState, current_deg: np.ndarray, candidates_deg: np.ndarray,
+                    pmaps: PlanningMaps, config: PlannerConfig) -> np.ndarray:
+    """D of Eq. (21)-(22) (as corrected, see the module notes) for every candidate, (C,)."""
+    idx = heaviest(state, config.n_heaviest)
+    obj = state.objects[idx]
+    w = np.exp(state.log_weights[idx] - logsumexp(state.log_weights[idx]))
+    moved = _moved(state, idx, current_deg, candidates_deg)
+    c, n = moved.shape[:2]
+    z, _ = pmaps.projected.lookup(np.broadcast_to(obj, (c, n)).ravel(), moved.reshape(-1, 2))
+    z = z.reshape(c, n, -1).astype(np.float64)
+    sq = np.sum(z * z, axis=2)  # (C, n)
+    # sum_ij w_i w_j ||z_i - z_j||^2 = 2 (sum w)(sum w ||z||^2) - 2 ||sum w z||^2
+    wz = np.einsum("n,cnd->cd", w, z)
+    s_all = 2.0 * w.sum() * (sq @ w) - 2.0 * np.sum(wz * wz, axis=1)
+    onehot = np.zeros((n, pmaps.maps.n_objects))
+    onehot[np.arange(n), obj] = 1.0
+    wk = w @ onehot  # (K,)
+    wsq_k = (sq * w) @ onehot  # (C, K)
+    wz_k = np.einsum("nk,n,cnd->ckd", onehot, w, z)  # (C, K, P)
+    s_same = np.sum(2.0 * wk * wsq_k - 2.0 * np.sum(wz_k * wz_k, axis=2), axis=1)
+    return config.alpha * (s_all - s_same) + config.beta * s_same
+
+
+def expected_entropy(state: FilterState, current_deg: np.ndarray, candidates_deg: np.ndarray,
+                     pmaps: PlanningMaps, filter_config: FilterConfig, config: PlannerConfig) -> np.ndarray:
+    """E[H_{t+1}] of Eq. (17)-(20) for every candidate, (C,) nats.
+
+    For candidate a: particles x~_i moved by a; observations z_m = V_est[x~_m] of M of them
+    (weighted by w_m); P^k(m) proportional to sum_{i in k} w_i p(z_m | x~_i) (Eq. 19), with the
+    filter's likelihood; E[H] = sum_m w_m H(P(m)) / sum_m w_m.
+    """
+    idx = heaviest(state, config.n_heaviest)
+    obj = state.objects[idx]
+    lw = state.log_weights[idx] - logsumexp(state.log_weights[idx])
+    moved = _moved(state, idx, current_deg, candidates_deg)
+    c, n = moved.shape[:2]
+    z, inside = pmaps.projected.lookup(np.broadcast_to(obj, (c, n)).ravel(), moved.reshape(-1, 2))
+    z = z.reshape(c, n, -1).astype(np.float64)
+    inside = inside.reshape(c, n)
+    # Observations: the M heaviest of the particles (M <= n), weighted.
+    m = min(config.n_observations, n)
+    obs = np.argsort(-lw)[:m]
+    w_obs = np.exp(lw[obs] - logsumexp(lw[obs]))
+    zo = z[:, obs, :]  # (C, M, P)
+    sq = np.sum(z * z, axis=2)
+    d2 = sq[:, obs][:, :, None] + sq[:, None, :] - 2.0 * np.matmul(zo, np.swapaxes(z, 1, 2))
+    d2 = np.maximum(d2, 0.0)
+    out2 = (filter_config.outside_sigmas * filter_config.sigma) ** 2
+    d2 = np.where(inside[:, None, :], d2, out2)
+    loglik = -0.5 * d2 / filter_config.sigma**2 + lw[None, None, :]  # (C, M, n)
+    k = pmaps.maps.n_objects
+    mx = loglik.max(axis=2, keepdims=True)
+    lik = np.exp(loglik - mx)
+    onehot = np.zeros((n, k))
+    onehot[np.arange(n), obj] = 1.0
+    pk = lik @ onehot  # (C, M, K)
+    pk /= pk.sum(axis=2, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h = -np.sum(np.where(pk > 0, pk * np.log(pk), 0.0), axis=2)  # (C, M)
+    return h @ w_obs
+
+
+def _scores(state: FilterState, current_deg: np.ndarray, candidates: np.ndarray, pmaps: PlanningMaps,
+            filter_config: FilterConfig, config: PlannerConfig) -> np.ndarray:
+    """Higher is better: expected information gain (entropy) or D (variance)."""
+    if config.criterion == "variance":
+        return variance_scores(state, current_deg, candidates, pmaps, config)
+    h_now = entropy(probabilities(state, pmaps.maps.n_objects))
+    return h_now - expected_entropy(state, current_deg, candidates, pmaps, filter_config, config)
+
+
+def plan(rng: np.random.Generator, state: FilterState, current_deg: np.ndarray, region: ViewRegion,
+         pmaps: PlanningMaps, filter_config: FilterConfig, config: PlannerConfig = PlannerConfig()) -> Proposal:
+    """The next viewpoint inside `region`, by the configured criterion (Eq. 16 or 21).
+
+    Grid search on a recursive raster: score the 9 x 14 cell centres of the region, then lay
+    a new 9 x 14 raster over the best cell and its half-cell surroundings, until cells are at
+    most `resolution_deg` wide (or `max_levels`). current_deg: (2,) the commanded viewpoint.
+    """
+    current = np.asarray(current_deg, dtype=float)
+    if config.criterion == "random":
+        v = region.sample_uniform(rng, 1)[0]
+        return Proposal(v, 0.0, np.empty((0, 2)), np.empty(0), "random")
+    n_el, n_az = config.grid
+    cells = region.grid(n_el, n_az)
+    scores = _scores(state, current, cells, pmaps, filter_config, config)
+    order = np.argsort(-scores, kind="stable")
+    alts = cells[order[: config.n_alternatives]]
+    alt_scores = scores[order[: config.n_alternatives]]
+    best, best_score = cells[order[0]], float(scores[order[0]])
+    el_w = (region.el_max - region.el_min) / n_el
+    az_w = region.az_span / n_az
+    for _ in range(config.max_levels - 1):
+        if max(el_w, az_w) <= config.resolution_deg:
+            break
+        el_lo = max(region.el_min, best[0] - el_w)
+        el_hi = min(region.el_max, best[0] + el_w)
+        off = np.mod(best[1] - region.az_min, 360.0)
+        az_lo = region.az_min + max(0.0, off - az_w)
+        az_hi = region.az_min + min(region.az_span, off + az_w)
+        sub = ViewRegion(el_lo, el_hi, az_lo % 360.0, az_hi % 360.0 if az_hi % 360.0 != az_lo % 360.0 else az_lo % 360.0 + 1e-6)
+        cells = sub.grid(n_el, n_az)
+        scores = _scores(state, current, cells, pmaps, filter_config, config)
+        i = int(np.argmax(scores))
+        if scores[i] >= best_score:
+            best, best_score = cells[i], float(scores[i])
+        el_w = (el_hi - el_lo) / n_el
+        az_w = (az_hi - az_lo) / n_az
+    return Proposal(np.asarray(best, dtype=float), best_score, alts, alt_scores, config.criterion)

@@ -1,0 +1,182 @@
+"""The recognition particle filter (Alg. 1) against an exact grid Bayes filter, and its
+resampling edge cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.special import logsumexp
+
+from core.recognition import particle_filter as pf
+from core.recognition.view_map import MapGrid, ViewMaps
+from core.recognition.view_sphere import ViewRegion
+
+REGION = ViewRegion(30.0, 60.0, 140.0, 270.0)
+GRID = MapGrid(REGION, step_deg=10.0, margin_deg=0.0)
+
+
+def band_maps(codes: np.ndarray) -> ViewMaps:
+    """Maps whose feature depends only on the azimuth cell: codes (K, n_az) -> one-hot-ish
+    2-D features [cos, sin] of code * 90 degrees, learned everywhere."""
+    k, n_az = codes.shape
+    assert n_az == GRID.n_az
+    ang = np.radians(codes * 90.0)
+    f = np.stack([np.cos(ang), np.sin(ang)], axis=-1).astype(np.float32)  # (K, n_az, 2)
+    feats = np.repeat(f[:, None, :, :], GRID.n_el, axis=1)
+    return ViewMaps(GRID, feats, np.ones((k, GRID.n_el, n_az), bool))
+
+
+def exact_object_posterior(maps: ViewMaps, zs: list[np.ndarray], actions: list[np.ndarray],
+                           sigma: float) -> np.ndarray:
+    """P(object | z_0..T) by brute force: the initial azimuth on a 0.01-degree grid over the
+    region (the prior is uniform in azimuth, independent of elevation; features depend on
+    azimuth only), moved deterministically by the actions."""
+    az0 = REGION.az_min + (np.arange(13000) + 0.5) * 0.01
+    el = np.full_like(az0, 45.0)
+    out = []
+    for k in range(maps.n_objects):
+        ll = np.zeros_like(az0)
+        shift = 0.0
+        for t, z in enumerate(zs):
+            if t > 0:
+                shift += actions[t - 1][1]
+            exp, _ = maps.lookup(np.full(len(az0), k), np.stack([el, az0 + shift], axis=1))
+            ll += -0.5 * np.sum((exp - z) ** 2, axis=1) / sigma**2
+        out.append(logsumexp(ll) - np.log(len(az0)))
+    out = np.asarray(out)
+    return np.exp(out - logsumexp(out))
+
+
+def test_filter_matches_exact_grid_bayes_filter() -> None:
+    rng = np.random.default_rng(5)
+    codes = np.zeros((3, GRID.n_az))
+    # Random codes on the azimuth cells around the region (140..270 degrees) and beyond.
+    codes[:, 13:29] = np.random.default_rng(11).integers(0, 4, (3, 16))
+    maps = band_maps(codes)
+    sigma = 0.6
+    config = pf.FilterConfig(particles_per_object=4000, motion_sigma_deg=0.0, sigma=sigma,
+                             floor=5, log_mass_floor=None, region=REGION)
+    zs = [maps.features[2, 0, c] for c in (18, 20, 23, 22)]
+    actions = [np.array([0.0, 20.0]), np.array([0.0, 30.0]), np.array([0.0, -10.0])]
+    state, info = pf.init(rng, zs[0], maps, config)
+    history = [info.probabilities]
+    for a, z in zip(actions, zs[1:], strict=True):
+        state, info = pf.step(rng, state, a, z, maps, config)
+        history.append(info.probabilities)
+    history_exact = []
+    for t in range(len(zs)):
+        exact = exact_object_posterior(maps, zs[: t + 1], actions[:t], sigma)
+        np.testing.assert_allclose(history[t], exact, atol=0.03)
+        history_exact.append(exact)
+    # The posteriors change from step to step and end far from uniform: not a vacuous match.
+    assert history_exact[1][0] - history_exact[0][0] > 0.1
+    assert history_exact[-1][2] > 0.9
+
+
+def test_filter_is_deterministic_given_seed() -> None:
+    codes = np.zeros((2, GRID.n_az))
+    codes[1, 20:24] = 2
+    maps = band_maps(codes)
+    config = pf.FilterConfig(particles_per_object=50, region=REGION, sigma=0.5)
+
+    def run(seed: int) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        state, _ = pf.init(rng, maps.features[1, 0, 21], maps, config)
+        state, info = pf.step(rng, state, np.array([2.0, -5.0]), maps.features[1, 0, 20], maps, config)
+        return np.r_[info.probabilities, state.viewpoints.ravel()]
+
+    np.testing.assert_array_equal(run(3), run(3))
+    assert not np.array_equal(run(3), run(4))
+
+
+def test_step_rejects_bad_input() -> None:
+    maps = band_maps(np.zeros((2, GRID.n_az)))
+    rng = np.random.default_rng(0)
+    state, _ = pf.init(rng, maps.features[0, 0, 0], maps, pf.FilterConfig(particles_per_object=10, region=REGION))
+    with pytest.raises(ValueError, match="action"):
+        pf.step(rng, state, np.array([1.0, np.nan]), maps.features[0, 0, 0], maps)
+    with pytest.raises(ValueError, match="observation"):
+        pf.step(rng, state, np.array([1.0, 0.0]), np.zeros(3), maps)
+    with pytest.raises(ValueError):
+        pf.FilterConfig(particles_per_object=4, floor=5)
+    with pytest.raises(ValueError):
+        pf.FilterConfig(resampling="greedy")  # type: ignore[arg-type]
+
+
+def _state(weights: np.ndarray, n_objects: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = len(weights)
+    objects = np.repeat(np.arange(n_objects), n // n_objects)
+    viewpoints = np.stack([np.linspace(10, 80, n), np.linspace(150, 260, n)], axis=1)
+    with np.errstate(divide="ignore"):
+        lw = np.log(np.asarray(weights, float))
+    return objects, viewpoints, lw - logsumexp(lw)
+
+
+def test_resampling_one_surviving_particle_is_copied_everywhere() -> None:
+    w = np.zeros(20)
+    w[7] = 1.0
+    objects, vp, lw = _state(w, 2)
+    o, v, nlw = pf.resample(np.random.default_rng(0), objects, vp, lw, lw, 2, floor=0,
+                            keep_weights=False)
+    assert np.all(o == 0)
+    np.testing.assert_array_equal(v, np.repeat(vp[7:8], 20, axis=0))
+    np.testing.assert_allclose(np.exp(nlw), np.full(20, 1 / 20))
+
+
+def test_resampling_floor_keeps_every_object_and_its_mass() -> None:
+    w = np.r_[np.full(10, 1.0), np.full(10, 1e-9), np.full(10, 1e-3)]
+    objects, vp, lw = _state(w, 3)
+    o, v, nlw = pf.resample(np.random.default_rng(1), objects, vp, lw, lw, 3, floor=4,
+                            keep_weights=False)
+    counts = np.bincount(o, minlength=3)
+    assert counts.min() >= 4 and counts.sum() == 30
+    before = np.exp(pf.object_log_mass(objects, lw, 3))
+    after = np.exp(pf.object_log_mass(o, nlw, 3))
+    np.testing.assert_allclose(after, before, rtol=1e-9)
+    # Drawn within their own object: each particle's viewpoint comes from its object's block.
+    for k in range(3):
+        src = vp[objects == k]
+        assert all(any(np.array_equal(x, y) for y in src) for x in v[o == k])
+
+
+def test_zero_weight_object_is_reinjected_at_the_mass_floor() -> None:
+    w = np.r_[np.full(10, 1.0), np.zeros(10)]
+    objects, vp, lw = _state(w, 2)
+    o, _, nlw = pf.resample(np.random.default_rng(2), objects, vp, lw, lw, 2, floor=3,
+                            keep_weights=False, log_mass_floor=20.0)
+    mass = pf.object_log_mass(o, nlw, 2)
+    assert np.bincount(o)[1] >= 3
+    assert mass[0] - mass[1] == pytest.approx(20.0)
+    with pytest.raises(ValueError, match="zero weight"):
+        pf.resample(np.random.default_rng(2), objects, vp, np.full(20, -np.inf),
+                    np.full(20, -np.inf), 2, floor=3, keep_weights=False)
+
+
+def test_paper_resampling_selects_by_current_view_and_keeps_weights() -> None:
+    objects, vp, lw = _state(np.r_[np.full(5, 1.0), np.full(5, 3.0)], 2)
+    select = np.log(np.r_[1.0, np.zeros(4), 1.0, np.zeros(4)] + 1e-300)
+    o, v, nlw = pf.resample(np.random.default_rng(0), objects, vp, lw, select, 2, floor=0,
+                            keep_weights=True)
+    # Only particles 0 and 5 can be drawn; each keeps its accumulated weight (1 : 3).
+    assert {tuple(x) for x in v} == {tuple(vp[0]), tuple(vp[5])}
+    ratio = np.exp(nlw[o == 1][0] - nlw[o == 0][0])
+    assert ratio == pytest.approx(3.0)
+
+
+def test_entropy() -> None:
+    assert pf.entropy(np.full(4, 0.25)) == pytest.approx(np.log(4))
+    assert pf.entropy(np.array([1.0, 0.0, 0.0])) == 0.0
+    assert str(pf.entropy(np.array([1.0, 0.0]))) == "0.0"
+    assert pf.entropy(np.array([0.5, 0.25, 0.25])) == pytest.approx(1.5 * np.log(2))
+
+
+def test_viewpoint_change_round_trips() -> None:
+    rng = np.random.default_rng(0)
+    a = REGION.sample_uniform(rng, 50)
+    b = REGION.sample_uniform(rng, 50)
+    moved = pf.move(rng, a, np.zeros(2), 0.0)
+    np.testing.assert_allclose(moved, a)
+    d = pf.viewpoint_change(a, b)
+    assert np.all(np.abs(d[:, 1]) <= 180)
+    back = np.stack([pf.move(rng, a[i:i + 1], d[i], 0.0)[0] for i in range(50)])
+    np.testing.assert_allclose(back, b, atol=1e-9)

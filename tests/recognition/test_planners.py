@@ -1,0 +1,78 @@
+"""Viewpoint planners (Sec. V-B): both criteria find the one disambiguating view."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.recognition import particle_filter as pf
+from core.recognition import planners
+from core.recognition.view_map import MapGrid, ViewMaps
+from core.recognition.view_sphere import PAPER_REGION
+
+
+def two_objects() -> ViewMaps:
+    """Two objects that look alike everywhere except azimuth 240-260 degrees (any elevation),
+    where the second shows another feature."""
+    grid = MapGrid(step_deg=3.0)
+    centres = grid.centres()
+    base = np.zeros((grid.n_el, grid.n_az, 4), np.float32)
+    base[..., 0] = 0.7
+    base[..., 1] = 0.7
+    other = base.copy()
+    band = (centres[..., 1] >= 240) & (centres[..., 1] <= 260)
+    other[band] = (0.0, 0.7, 0.7, 0.0)
+    learned = np.ones((2, grid.n_el, grid.n_az), bool)
+    return ViewMaps(grid, np.stack([base, other]), learned)
+
+
+def _state(current: np.ndarray) -> pf.FilterState:
+    objects = np.repeat([0, 1], 50)
+    vp = np.repeat(current[None], 100, axis=0)
+    return pf.FilterState(objects, vp, np.full(100, -np.log(100)))
+
+
+@pytest.mark.parametrize("criterion", ["variance", "entropy"])
+def test_planner_prefers_the_disambiguating_view(criterion: str) -> None:
+    maps = two_objects()
+    pmaps = planners.PlanningMaps(maps, n_components=4)
+    current = np.array([45.0, 180.0])
+    fc = pf.FilterConfig(sigma=0.2)
+    cfg = planners.PlannerConfig(criterion=criterion)  # type: ignore[arg-type]
+    prop = planners.plan(np.random.default_rng(0), _state(current), current, PAPER_REGION, pmaps, fc, cfg)
+    # The band covers the map cells centred at 240..258 degrees (each 3 degrees wide).
+    assert 238.5 <= prop.viewpoint[1] <= 259.5
+    assert PAPER_REGION.contains(prop.viewpoint)
+    assert prop.score > 0
+    assert prop.alternatives.shape == (5, 2)
+    assert np.all(np.diff(prop.alternative_scores) <= 0)
+
+
+def test_scores_are_flat_where_the_objects_agree() -> None:
+    maps = two_objects()
+    pmaps = planners.PlanningMaps(maps, n_components=4)
+    current = np.array([45.0, 180.0])
+    cands = np.array([[30.0, 160.0], [60.0, 200.0], [45.0, 250.0]])
+    cfg = planners.PlannerConfig()
+    d = planners.variance_scores(_state(current), current, cands, pmaps, cfg)
+    assert d[0] == pytest.approx(0.0, abs=1e-9) and d[1] == pytest.approx(0.0, abs=1e-9)
+    assert d[2] > 0.1
+    fc = pf.FilterConfig(sigma=0.2)
+    h = planners.expected_entropy(_state(current), current, cands, pmaps, fc, cfg)
+    assert h[0] == pytest.approx(np.log(2)) and h[1] == pytest.approx(np.log(2))
+    assert h[2] < 0.1
+
+
+def test_random_planner_stays_in_the_region_and_is_seeded() -> None:
+    maps = two_objects()
+    pmaps = planners.PlanningMaps(maps, n_components=4)
+    cfg = planners.PlannerConfig(criterion="random")
+    state = _state(np.array([45.0, 180.0]))
+    a = [planners.plan(np.random.default_rng(s), state, np.array([45.0, 180.0]), PAPER_REGION, pmaps,
+                       pf.FilterConfig(), cfg).viewpoint for s in range(20)]
+    assert all(PAPER_REGION.contains(v) for v in a)
+    b = planners.plan(np.random.default_rng(3), state, np.array([45.0, 180.0]), PAPER_REGION, pmaps,
+                      pf.FilterConfig(), cfg).viewpoint
+    np.testing.assert_array_equal(a[3], b)
+    with pytest.raises(ValueError):
+        planners.PlannerConfig(criterion="greedy")  # type: ignore[arg-type]
