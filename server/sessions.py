@@ -420,6 +420,8 @@ class Session:
         if self.kind != "segmentation":
             raise Refused(409, f"{self.kind} sessions have no push proposals yet")
         await self.ensure_started()
+        if self.source == "robot" and self.parts_info is None:
+            await self._fetch_parts()
         deadline = time.monotonic() + timeout
         while not self._current():
             self.wake.set()
@@ -463,6 +465,23 @@ class Session:
                 )
                 self.wake.set()
                 self.publish_state()
+
+    async def _fetch_parts(self) -> None:
+        """Part geometry (normals, reachability) from the robot, after a restart: the scene is
+        restored from the store and the candidates are recomputed with it."""
+        robot = self.manager.robot
+        async with robot.lock:
+            if self.parts_info is not None:
+                return
+            await robot.attach(self)
+            self.parts_info = await robot.process.call("parts")
+        self.version += 1  # a belief being computed without this geometry is discarded
+        if self.proposal is not None and self.proposal.status == "open":
+            self.proposal.status = "stale"
+        self.proposal = None
+        self.belief = None
+        self.thought.clear()
+        self.wake.set()
 
     def _check_can_act(self) -> None:
         if self.source != "robot":

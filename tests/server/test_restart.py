@@ -1,0 +1,107 @@
+"""`nudge serve` as a real uvicorn process: acknowledged steps survive `kill -9`."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+TOKEN = "restart-operator-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+NUDGE = [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main())"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start(db: Path, port: int, *extra: str, viewer: bool = False) -> subprocess.Popen:
+    env = {**os.environ, "NUDGE_OPERATOR_TOKEN": TOKEN, "NUDGE_SAMPLES": "40"}
+    env["NUDGE_VIEWER"] = "true" if viewer else "false"
+    proc = subprocess.Popen(
+        [*NUDGE, "serve", "--port", str(port), "--db", str(db), *extra],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # kill -9 the whole group: the robot child too
+    )
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"nudge serve exited: {proc.stderr.read()}")
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/api/config", timeout=1).status_code == 200:
+                return proc
+        except httpx.HTTPError:
+            time.sleep(0.2)
+    kill(proc)
+    raise AssertionError("nudge serve did not answer within 60 s")
+
+
+def kill(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+
+
+@pytest.fixture()
+def servers():
+    procs: list[subprocess.Popen] = []
+    yield procs
+    for p in procs:
+        kill(p)
+
+
+def test_steps_survive_kill_9(tmp_path: Path, servers: list) -> None:
+    db = tmp_path / "nudge.sqlite3"
+    port = free_port()
+    servers.append(start(db, port, "--robot", "synthetic", "--seed", "4"))
+    base = f"http://127.0.0.1:{port}"
+    with httpx.Client(base_url=base, timeout=60) as c:
+        sid = c.post("/api/sessions", json={}, headers=AUTH).json()["id"]
+        for _ in range(3):
+            p = c.get(f"/api/sessions/{sid}/proposal").json()
+            r = c.post(f"/api/sessions/{sid}/proposal/approve", json={"proposal_id": p["proposal_id"]}, headers=AUTH)
+            assert r.status_code == 200
+        c.put(f"/api/sessions/{sid}/ground-truth", json={"labels": {"0": 1, "1": 1}}, headers=AUTH)
+        c.put(f"/api/sessions/{sid}/mode", json={"mode": "paused"}, headers=AUTH)
+        log_before = c.get(f"/api/sessions/{sid}/log").json()
+        steps_before = c.get(f"/api/sessions/{sid}/steps").json()
+        parts_before = c.get(f"/api/sessions/{sid}/parts").json()
+    kill(servers.pop())
+
+    servers.append(start(db, port, "--robot", "synthetic", "--seed", "4"))
+    with httpx.Client(base_url=base, timeout=60) as c:
+        s = c.get(f"/api/sessions/{sid}").json()
+        assert s["n_steps"] == 3 and s["mode"] == "paused" and s["labelled"] == 2 and s["seed"] == 4
+        log_after = c.get(f"/api/sessions/{sid}/log").json()
+        for key in ("n_parts", "positions", "steps", "ground_truth"):
+            assert log_after[key] == log_before[key], key
+        assert c.get(f"/api/sessions/{sid}/steps").json() == steps_before
+        # the scene comes back as it was: the next push starts from the stored poses
+        p = c.get(f"/api/sessions/{sid}/proposal").json()
+        assert p["made_at_step"] == 3
+        r = c.post(f"/api/sessions/{sid}/step", headers=AUTH)
+        assert r.status_code == 200 and r.json()["session"]["n_steps"] == 4
+        parts_after = c.get(f"/api/sessions/{sid}/parts").json()
+        assert len(parts_after["parts"]) >= len(parts_before["parts"])
+
+
+def test_serve_refuses_bad_flags_with_status_2(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [*NUDGE, "serve", "--port", "99999", "--db", str(tmp_path / "x.db")],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert out.returncode == 2
+    assert out.stderr.count("\n") == 1 and "port" in out.stderr
+    assert not (tmp_path / "x.db").exists()
