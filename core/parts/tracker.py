@@ -1,0 +1,378 @@
+"""Parts and their tracking across pushes (van Hoof et al. 2014, Sec. III-A and III-B).
+
+Parts: a 3-D grid of centres (spacing `grid`, default the radius r) over the fused cloud; a
+part is every point within r of its centre. Points not covered by a part get new parts (their
+`born` step is the number of pushes done). Parts overlap.
+
+Tracking: each part carries the SIFT key points inside it. After a push the part's key points
+are matched to the new observation's and a rigid transform of the part's local frame is fitted
+with RANSAC (`core.parts.ransac`): accepted -> the part moved (1) if its centre was displaced
+by more than `move_threshold` (3 cm), else still (0); no acceptable transform -> not seen (-1).
+
+Deviations from the paper, each switchable in `TrackerConfig`:
+- `segments`: a part holds only the points (and key points) of the smooth surface segment its
+  centre lies on (`core.parts.segments`), so that parts do not straddle touching objects.
+  None gives the paper's plain balls.
+- Re-anchoring: after an accepted transform the part's centre is carried along by it and its
+  key points are re-detected in the new view; a part that was not seen keeps its last key
+  points and centre, so it can be found again later (the paper's Table I counts such losses).
+- The "translation" of the transform is taken as the displacement of the part's centre (the
+  origin of its local frame), which does not depend on where the robot frame's origin is.
+
+Everything here is arrays in, arrays out: views with images, depth, intrinsics and poses.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from core.parts.cloud import Cloud, View, fuse
+from core.parts.keypoints import Keypoints, detect, match
+from core.parts.ransac import ransac_rigid
+from core.parts.segments import SegmentConfig, segment
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of the part tracker (metres unless stated).
+
+    Attributes:
+        radius: part radius r (the paper: 6 cm).
+        grid: spacing of the grid of part centres; None = radius.
+        min_part_points: fewest cloud points (voxels) of one segment in a grid cell for a part.
+        move_threshold: centre displacement above which a part moved (the paper: 3 cm).
+        ransac_iterations, inlier_threshold, min_inliers, inlier_fraction: RANSAC (Sec. III-B:
+            100 iterations, accept at >= max(6, 1/4 of the matches)).
+        ratio: Lowe's ratio for descriptor matching.
+        table_height, table_margin: the table plane z and the band above it that is dropped.
+        voxel: fused cloud resolution.
+        segments: surface segmentation that keeps parts off neighbouring objects; None for
+            the paper's plain balls.
+        contrast_threshold: SIFT contrast threshold (OpenCV's default is 0.04).
+        visible_distance: a part is visible in a cloud that has a point this close to its
+            centre.
+        search_radius: how far from its last place a part's key points are looked for.
+    """
+
+    radius: float = 0.06
+    grid: float | None = None
+    min_part_points: int = 40
+    move_threshold: float = 0.03
+    ransac_iterations: int = 100
+    inlier_threshold: float = 0.01
+    min_inliers: int = 6
+    inlier_fraction: float = 0.25
+    ratio: float = 0.8
+    table_height: float = 0.0
+    table_margin: float = 0.006
+    voxel: float = 0.004
+    segments: SegmentConfig | None = field(default_factory=SegmentConfig)
+    contrast_threshold: float = 0.03
+    visible_distance: float = 0.015
+    search_radius: float = 0.15
+
+    def __post_init__(self) -> None:
+        if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
+            raise ValueError("part radius and grid spacing must be positive")
+        if not self.move_threshold > 0 or not self.inlier_threshold > 0:
+            raise ValueError("move_threshold and inlier_threshold must be positive")
+        if self.ransac_iterations < 1 or self.min_inliers < 3:
+            raise ValueError("RANSAC needs >= 1 iteration and >= 3 inliers")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "segments"}
+        d["segments"] = None if self.segments is None else vars(self.segments)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrackerConfig:
+        d = dict(d)
+        seg = d.pop("segments", {})
+        return cls(**d, segments=None if seg is None else SegmentConfig(**seg))
+
+
+@dataclass(frozen=True, eq=False)
+class Perception:
+    """One observation as perception sees it (diagnostics beside the tracker's state).
+
+    Attributes:
+        cloud: the fused cloud. segments: (M,) segment per cloud point.
+        keypoints: all key points. members: per part, indices into the cloud of its points
+            in this observation (empty when the part is not visible).
+    """
+
+    cloud: Cloud
+    segments: np.ndarray
+    keypoints: Keypoints
+    members: list[np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class StepResult:
+    """What one observation changed.
+
+    Attributes:
+        observed: (N,) int8 over all parts now (new ones last): 1 moved, 0 still, -1 not
+            seen or born now.
+        n_new: parts born in this observation.
+        displacement: (N,) metres the part centre moved by the accepted transform, NaN where
+            none.
+        n_matches, n_inliers: (N,) per part.
+    """
+
+    observed: np.ndarray
+    n_new: int
+    displacement: np.ndarray
+    n_matches: np.ndarray
+    n_inliers: np.ndarray
+
+
+class PartTracker:
+    """The parts of a scene and their key points, updated observation by observation.
+
+    State (read-only for callers): `centres` (N, 3) current centre, `positions` (N, 3) centre
+    where first seen, `normals` (N, 3), `born` (N,) int, `n_steps` pushes seen, and per part
+    its key points. `last` holds the latest `Perception` (diagnostics).
+    """
+
+    def __init__(self, config: TrackerConfig | None = None) -> None:
+        self.config = config or TrackerConfig()
+        self.centres = np.zeros((0, 3))
+        self.positions = np.zeros((0, 3))
+        self.normals = np.zeros((0, 3))
+        self.born = np.zeros(0, np.int64)
+        self.n_steps = 0
+        self.part_keypoints: list[Keypoints] = []
+        self.last: Perception | None = None
+        self._tree: cKDTree | None = None
+
+    @property
+    def n_parts(self) -> int:
+        return int(self.centres.shape[0])
+
+    # ------------------------------------------------------------------ public steps
+
+    def first(self, views: list[View] | tuple[View, ...]) -> StepResult:
+        """The first observation: cut the cloud into parts. ValueError if it already has."""
+        if self.n_parts:
+            raise ValueError("the tracker already has parts; use step()")
+        return self._observe(views, rng=None, pushed=False)
+
+    def step(self, views: list[View] | tuple[View, ...], rng: np.random.Generator,
+             *, pushed: bool = True) -> StepResult:
+        """An observation after a push (`pushed`) or after the scene changed by hand
+        (`pushed=False`: the parts are searched for again, but the step count stays)."""
+        return self._observe(views, rng=rng, pushed=pushed)
+
+    # ------------------------------------------------------------------ internals
+
+    def _perceive(self, views: list[View] | tuple[View, ...]) -> tuple[Cloud, np.ndarray,
+                                                                       Keypoints, np.ndarray]:
+        cfg = self.config
+        cloud = fuse(views, table_height=cfg.table_height, table_margin=cfg.table_margin,
+                     voxel=cfg.voxel)
+        seg = (segment(cloud, cfg.segments) if cfg.segments is not None
+               else np.zeros(len(cloud), np.int64))
+        kps = detect(views, table_height=cfg.table_height, table_margin=cfg.table_margin,
+                     contrast_threshold=cfg.contrast_threshold)
+        kp_seg = np.full(len(kps), -1, np.int64)
+        if len(cloud) and len(kps):
+            d, idx = cKDTree(cloud.points).query(kps.points)
+            near = d < 2 * cfg.voxel + 0.005
+            kp_seg[near] = seg[idx[near]]
+        return cloud, seg, kps, kp_seg
+
+    def _observe(self, views: list[View] | tuple[View, ...], rng: np.random.Generator | None,
+                 pushed: bool) -> StepResult:
+        cfg = self.config
+        cloud, seg, kps, kp_seg = self._perceive(views)
+        self._tree = cKDTree(cloud.points) if len(cloud) else None
+        n_old = self.n_parts
+        if pushed and n_old:
+            self.n_steps += 1
+        observed = np.full(n_old, -1, np.int8)
+        disp = np.full(n_old, np.nan)
+        n_match = np.zeros(n_old, np.int64)
+        n_inl = np.zeros(n_old, np.int64)
+        confirmed = np.zeros(n_old, bool)
+        if n_old and rng is not None and len(kps):
+            kp_tree = cKDTree(kps.points)
+            for i in range(n_old):
+                pk = self.part_keypoints[i]
+                if len(pk) < cfg.min_inliers:
+                    continue
+                pairs = self._match_part(pk, kps, kp_tree, self.centres[i])
+                n_match[i] = len(pairs)
+                if len(pairs) < cfg.min_inliers:
+                    continue
+                fit = ransac_rigid(pk.points[pairs[:, 0]], kps.points[pairs[:, 1]], rng,
+                                   iterations=cfg.ransac_iterations,
+                                   threshold=cfg.inlier_threshold,
+                                   min_inliers=cfg.min_inliers,
+                                   inlier_fraction=cfg.inlier_fraction)
+                if fit is None:
+                    continue
+                n_inl[i] = fit.n_inliers
+                c_new = fit.apply(self.centres[i])
+                disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
+                observed[i] = 1 if disp[i] > cfg.move_threshold else 0
+                self.centres[i] = c_new
+                self.normals[i] = fit.R @ self.normals[i]
+                confirmed[i] = True
+        if not pushed:
+            # After a change by hand nothing is "seen moving": the observation only re-finds
+            # the parts (and births new ones).
+            observed[:] = -1
+        members = self._reanchor(cloud, seg, kps, kp_seg,
+                                 np.flatnonzero(confirmed))
+        n_new = self._birth(cloud, seg, kps, kp_seg, members)
+        observed = np.r_[observed, np.full(n_new, -1, np.int8)]
+        members_all = [members.get(i, np.zeros(0, np.int64)) for i in range(self.n_parts)]
+        # Visible parts that were not re-anchored still show their current points.
+        for i in range(self.n_parts):
+            if i not in members:
+                members_all[i] = self._members(cloud, seg, self.centres[i])[0]
+        self.last = Perception(cloud, seg, kps, members_all)
+        pad = np.zeros(n_new, np.int64)
+        return StepResult(observed, n_new, np.r_[disp, np.full(n_new, np.nan)],
+                          np.r_[n_match, pad], np.r_[n_inl, pad])
+
+    def _match_part(self, pk: Keypoints, kps: Keypoints, kp_tree: cKDTree,
+                    centre: np.ndarray) -> np.ndarray:
+        """(K, 2) matches (part key point, current key point) for one part.
+
+        Only current key points within `search_radius` of the part (a push moves an object
+        by centimetres, not across the table) compete, which keeps the ratio test from
+        failing on repeated texture elsewhere in the scene. The ratio test runs per view: a
+        point seen in several views has several near-identical descriptors, which would fail
+        a test across all views."""
+        cfg = self.config
+        near = np.asarray(kp_tree.query_ball_point(centre, cfg.radius + cfg.search_radius),
+                          np.int64)
+        out = []
+        for v in np.unique(kps.view[near]):
+            in_v = near[kps.view[near] == v]
+            pv = match(pk.descriptors, kps.descriptors[in_v], cfg.ratio)
+            pv[:, 1] = in_v[pv[:, 1]]
+            out.append(pv)
+        return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
+
+    def _members(self, cloud: Cloud, seg: np.ndarray, centre: np.ndarray
+                 ) -> tuple[np.ndarray, int]:
+        """Cloud indices of the part at `centre` (within r, on the centre's segment) and that
+        segment (-1 when the part is not visible)."""
+        cfg = self.config
+        tree = self._tree
+        if len(cloud) == 0 or tree is None:
+            return np.zeros(0, np.int64), -1
+        d, nearest = tree.query(centre)
+        if d > cfg.visible_distance:
+            return np.zeros(0, np.int64), -1
+        idx = np.asarray(tree.query_ball_point(centre, cfg.radius), np.int64)
+        s = int(seg[nearest])
+        if cfg.segments is not None:
+            idx = idx[seg[idx] == s]
+        return np.sort(idx), s
+
+    def _reanchor(self, cloud: Cloud, seg: np.ndarray, kps: Keypoints, kp_seg: np.ndarray,
+                  parts: np.ndarray) -> dict[int, np.ndarray]:
+        cfg = self.config
+        out: dict[int, np.ndarray] = {}
+        for i in parts:
+            idx, s = self._members(cloud, seg, self.centres[i])
+            if s < 0:
+                continue
+            out[int(i)] = idx
+            kp_idx = self._kp_members(kps, kp_seg, self.centres[i], s)
+            if len(kp_idx) >= cfg.min_inliers:
+                self.part_keypoints[i] = kps.take(kp_idx)
+            n = cloud.normals[idx].sum(axis=0)
+            if np.linalg.norm(n) > 1e-9:
+                self.normals[i] = n / np.linalg.norm(n)
+        return out
+
+    def _kp_members(self, kps: Keypoints, kp_seg: np.ndarray, centre: np.ndarray,
+                    s: int) -> np.ndarray:
+        if len(kps) == 0:
+            return np.zeros(0, np.int64)
+        inside = np.linalg.norm(kps.points - centre, axis=1) <= self.config.radius
+        if self.config.segments is not None:
+            inside &= kp_seg == s
+        return np.flatnonzero(inside)
+
+    def _birth(self, cloud: Cloud, seg: np.ndarray, kps: Keypoints, kp_seg: np.ndarray,
+               members: dict[int, np.ndarray]) -> int:
+        """New parts on the grid where cloud points are not covered by a part."""
+        cfg = self.config
+        if len(cloud) == 0:
+            return 0
+        covered = np.zeros(len(cloud), bool)
+        for i in range(self.n_parts):
+            idx = members.get(i)
+            if idx is None:
+                idx, _ = self._members(cloud, seg, self.centres[i])
+            covered[idx] = True
+        free = np.flatnonzero(~covered)
+        if len(free) == 0:
+            return 0
+        g = cfg.grid or cfg.radius
+        cell = np.floor(cloud.points[free] / g).astype(np.int64)
+        key = np.c_[cell, seg[free]]
+        _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+        inv = inv.reshape(-1)
+        new_centres = []
+        for k in np.flatnonzero(counts >= cfg.min_part_points):
+            pts = free[inv == k]
+            mean = cloud.points[pts].mean(axis=0)
+            c = cloud.points[pts[np.argmin(np.linalg.norm(cloud.points[pts] - mean, axis=1))]]
+            new_centres.append(c)
+        if not new_centres:
+            return 0
+        # Grid order (sorted by cell) is deterministic; keep it so ids are reproducible.
+        C = np.asarray(new_centres)
+        start = self.n_parts
+        self.centres = np.r_[self.centres, C]
+        self.positions = np.r_[self.positions, C]
+        self.normals = np.r_[self.normals, np.zeros_like(C)]
+        self.born = np.r_[self.born, np.full(len(C), self.n_steps, np.int64)]
+        self.part_keypoints += [Keypoints.empty() for _ in range(len(C))]
+        got = self._reanchor(cloud, seg, kps, kp_seg, np.arange(start, self.n_parts))
+        members.update(got)
+        return len(C)
+
+    # ------------------------------------------------------------------ state
+
+    def save(self) -> dict[str, Any]:
+        """JSON-ready state (arrays as compressed base64 npz)."""
+        buf = io.BytesIO()
+        lens = np.array([len(k) for k in self.part_keypoints], np.int64)
+        kp_pts = (np.concatenate([k.points for k in self.part_keypoints])
+                  if self.part_keypoints else np.zeros((0, 3)))
+        kp_desc = (np.concatenate([k.descriptors for k in self.part_keypoints])
+                   if self.part_keypoints else np.zeros((0, 128), np.float32))
+        np.savez_compressed(buf, centres=self.centres, positions=self.positions,
+                            normals=self.normals, born=self.born, lens=lens, kp_pts=kp_pts,
+                            kp_desc=np.round(kp_desc).clip(0, 255).astype(np.uint8))
+        return {"config": self.config.to_dict(), "n_steps": self.n_steps,
+                "arrays": base64.b64encode(buf.getvalue()).decode("ascii")}
+
+    @classmethod
+    def load(cls, state: dict[str, Any]) -> PartTracker:
+        """Inverse of `save`."""
+        t = cls(TrackerConfig.from_dict(state["config"]))
+        z = np.load(io.BytesIO(base64.b64decode(state["arrays"])))
+        t.centres, t.positions, t.normals = z["centres"], z["positions"], z["normals"]
+        t.born = z["born"]
+        t.n_steps = int(state["n_steps"])
+        ends = np.cumsum(z["lens"])
+        starts = ends - z["lens"]
+        t.part_keypoints = [
+            Keypoints(z["kp_pts"][a:b], z["kp_desc"][a:b].astype(np.float32),
+                      np.zeros(b - a, np.int64)) for a, b in zip(starts, ends, strict=True)]
+        return t

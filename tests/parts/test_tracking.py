@@ -1,0 +1,158 @@
+"""Parts and tracking on real pybullet renders: coverage, purity, one push, state round-trip."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.parts.cloud import View, fuse
+from core.parts.push_planning import plan_push
+from core.parts.tracker import PartTracker, TrackerConfig
+from core.parts.truth import part_links
+from robots.config import RobotConfig
+from robots.scene import Placement, SceneSpec
+from robots.sim import PybulletRobot
+
+CFG = RobotConfig().with_camera(width=320, height=240)
+
+
+def _views(obs) -> list[View]:
+    return [View(f.rgb, f.depth, f.K, f.T_robot_camera, ~f.self_mask, f.labels)
+            for f in obs.frames]
+
+
+@pytest.fixture(scope="module")
+def apart_scene():
+    """Three objects well apart: a push moves exactly one of them."""
+    scene = SceneSpec("apart", 0, (
+        Placement("shoe_box", 0.56, 0.14, 0.2),
+        Placement("book", 0.58, -0.12, -0.3),
+        Placement("tissue_box", 0.72, 0.0, 1.4),
+    ))
+    robot = PybulletRobot(CFG, scene)
+    yield robot
+    robot.close()
+
+
+def test_core_parts_is_pure() -> None:
+    banned = {"pybullet", "fastapi", "uvicorn", "viser", "robots", "server"}
+    for path in Path("core/parts").glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            for n in names:
+                assert n.split(".")[0] not in banned, f"{path} imports {n}"
+
+
+def test_fuse_drops_table_and_robot(apart_scene: PybulletRobot) -> None:
+    obs = apart_scene.observe()
+    cloud = fuse(_views(obs))
+    assert len(cloud) > 1000
+    assert cloud.points[:, 2].min() > 0.006
+    # every kept point is on an object (the table and the arm are gone)
+    assert np.all(cloud.labels >= 0)
+    assert np.allclose(np.linalg.norm(cloud.normals, axis=1)[np.linalg.norm(
+        cloud.normals, axis=1) > 0], 1.0)
+
+
+def test_parts_cover_the_cloud_and_are_pure() -> None:
+    with PybulletRobot(CFG, "cluster4", seed=2) as robot:
+        obs = robot.observe()
+        tracker = PartTracker()
+        res = tracker.first(_views(obs))
+        assert tracker.n_parts == res.n_new > 8
+        assert np.all(res.observed == -1) and np.all(tracker.born == 0)
+        p = tracker.last
+        covered = np.zeros(len(p.cloud), bool)
+        for m in p.members:
+            covered[m] = True
+        assert covered.mean() > 0.95
+        # every part is a ball of radius r around its centre
+        for c, m in zip(tracker.centres, p.members, strict=True):
+            assert np.linalg.norm(p.cloud.points[m] - c, axis=1).max() <= 0.06 + 1e-9
+        _, _, purity = part_links(p.members, p.cloud.labels, robot.link_object)
+        assert np.mean(purity[~np.isnan(purity)] >= 0.9) >= 0.9
+        # the plain balls of the paper straddle more
+        plain = PartTracker(TrackerConfig(segments=None))
+        plain.first(_views(obs))
+        _, _, purity_plain = part_links(plain.last.members, plain.last.cloud.labels,
+                                        robot.link_object)
+        assert np.nanmean(purity_plain) < np.nanmean(purity)
+
+
+def test_a_push_moves_one_object_and_the_tracker_says_so(apart_scene: PybulletRobot) -> None:
+    robot = apart_scene
+    saved = robot.save_state()
+    tracker = PartTracker()
+    tracker.first(_views(robot.observe()))
+    links, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
+                                robot.link_object)
+    target = int(np.flatnonzero(objs == 0)[0])
+    plan = plan_push(tracker.last.cloud.points, tracker.centres[target],
+                     tracker.normals[target])
+    before = robot.link_poses()[:, :3, 3]
+    robot.push(plan.start, plan.direction, plan.distance)
+    moved_obj = np.linalg.norm(robot.link_poses()[:, :3, 3] - before, axis=1) > 0.03
+    assert moved_obj.tolist() == [True, False, False]
+    res = tracker.step(_views(robot.observe()), np.random.default_rng(0))
+    assert tracker.n_steps == 1
+    obs = res.observed[: len(objs)]
+    seen = obs >= 0
+    # parts of the still objects: seen still, none seen moving
+    assert np.all(obs[seen & (objs != 0)] == 0)
+    # (parts with fewer than six key points cannot be confirmed: not seen, never wrong)
+    assert np.sum(seen & (objs != 0)) >= 0.6 * np.sum(objs != 0)
+    # parts of the pushed object that were seen: seen moving, with a displacement near the
+    # object's
+    assert np.all(obs[seen & (objs == 0)] == 1)
+    assert np.sum(seen & (objs == 0)) >= 2
+    assert obs[target] == 1
+    robot.restore_state(saved)
+
+
+def test_tracker_state_round_trip(apart_scene: PybulletRobot) -> None:
+    tracker = PartTracker(TrackerConfig(radius=0.05))
+    tracker.first(_views(apart_scene.observe()))
+    again = PartTracker.load(tracker.save())
+    assert again.config == tracker.config
+    np.testing.assert_array_equal(again.centres, tracker.centres)
+    np.testing.assert_array_equal(again.born, tracker.born)
+    for a, b in zip(again.part_keypoints, tracker.part_keypoints, strict=True):
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(a.descriptors, b.descriptors)
+    # a still scene observed again: every seen part still, from the saved and the live one
+    views = _views(apart_scene.observe())
+    r1 = tracker.step(views, np.random.default_rng(1))
+    r2 = again.step(views, np.random.default_rng(1))
+    np.testing.assert_array_equal(r1.observed, r2.observed)
+    assert np.all(r1.observed[: len(again.born)] <= 0)
+    assert np.mean(r1.observed >= 0) > 0.8
+
+
+def test_push_plan_starts_in_free_space() -> None:
+    rng = np.random.default_rng(0)
+    # a 10 cm cube of points centred at (0.6, 0, 0.05)
+    pts = rng.uniform(-0.05, 0.05, (3000, 3)) + np.array([0.6, 0.0, 0.05])
+    centre = np.array([0.55, 0.0, 0.05])
+    plan = plan_push(pts, centre, np.array([-1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(plan.direction, [1.0, 0.0, 0.0])
+    assert plan.start[0] < 0.55 - 0.008 and plan.start[2] == pytest.approx(0.025)
+    assert np.min(np.linalg.norm(pts[:, :2] - plan.start[:2], axis=1)) > 0.008
+    # a top-face part is pushed towards the scene's centre
+    top = plan_push(pts, np.array([0.64, 0.0, 0.1]), np.array([0.0, 0.0, 1.0]))
+    assert top.direction[0] < -0.9
+    with pytest.raises(ValueError):
+        plan_push(pts, centre, np.array([-1.0, 0, 0]), direction=np.array([0.0, 0, 1]))
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError):
+        TrackerConfig(radius=0)
+    with pytest.raises(ValueError):
+        TrackerConfig(min_inliers=2)
+    with pytest.raises(ValueError):
+        PartTracker().step([], np.random.default_rng(0))
