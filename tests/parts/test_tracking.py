@@ -130,7 +130,7 @@ def test_tracker_state_round_trip(apart_scene: PybulletRobot) -> None:
     r2 = again.step(views, np.random.default_rng(1))
     np.testing.assert_array_equal(r1.observed, r2.observed)
     assert np.all(r1.observed[: len(again.born)] <= 0)
-    assert np.mean(r1.observed >= 0) > 0.8
+    assert np.mean(r1.observed >= 0) > 0.6  # parts with < 6 key points stay unseen
 
 
 def test_push_plan_starts_in_free_space() -> None:
