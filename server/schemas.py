@@ -83,6 +83,8 @@ class ViewFocus(_In):
     """Which session the 3-D view shows."""
 
     session_id: Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{1,32}$")]
+    #: how parts are coloured: cycling posterior samples, the consensus, or uncertainty
+    colouring: Literal["samples", "consensus", "uncertainty"] | None = None
 
 
 # --------------------------------------------------------------------------------- outputs

@@ -453,8 +453,15 @@ class Session:
                     await self.manager.robot.attach(self)
                     self.parts_info = await self.manager.robot.process.call("parts")
                     state = await self.manager.robot.process.call("save_scene")
-                finally:
-                    self.status = "idle"
+                except RobotError as exc:
+                    # e.g. the simulator is not installed or the scene is unknown: the session
+                    # shows the error and stays usable (delete it, or retry once fixed).
+                    self.status = "error"
+                    self.error = f"the robot could not start: {exc}"
+                    self.manager.robot.holder = None
+                    self.publish_state()
+                    raise Refused(503, self.error) from None
+                self.status = "idle"
                 assert self.log is not None
                 self.scene_state = state
                 await asyncio.to_thread(

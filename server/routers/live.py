@@ -49,6 +49,8 @@ async def focus_viewer(body: ViewFocus, request: Request, manager: ManagerDep) -
     viewer = request.app.state.viewer
     if viewer is None:
         raise Refused(409, "the 3-D view is off on this server")
+    if body.colouring is not None:
+        viewer.set_colouring(body.colouring)
     viewer.focus(s)
     return s.state()
 

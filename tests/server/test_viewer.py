@@ -1,0 +1,87 @@
+"""The viser 3-D view on its own port (127.0.0.1), and the robot that is not there."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import httpx
+
+AUTH = {"Authorization": "Bearer test-operator-token"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(pred, timeout: float = 10.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_view_draws_parts_proposal_and_passes_clicks(make_client) -> None:
+    port = free_port()
+    client = make_client(viewer=True, viser_port=port)
+    viewer = client.app.state.viewer
+    assert viewer.server.get_host() == "127.0.0.1"  # never viser's 0.0.0.0 default
+    assert client.get("/api/config").json()["viser_url"] == f"http://127.0.0.1:{port}/"
+    assert httpx.get(f"http://127.0.0.1:{port}/", timeout=10).status_code == 200
+
+    sid = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
+    assert client.put("/api/viewer", json={"session_id": sid, "colouring": "consensus"}).status_code == 200
+    p = client.get(f"/api/sessions/{sid}/proposal").json()
+    n = client.get(f"/api/sessions/{sid}").json()["n_parts"]
+    assert wait_for(lambda: viewer._drawn is not None and viewer._drawn.arrows and len(viewer._handles) == n)
+    snap = viewer._drawn
+    assert snap.session_id == sid and snap.arrows[0][0] == p["target"]["part"]
+    assert len(snap.arrows) == 1 + len(p["alternatives"])
+    assert viewer._cloud is not None and len(viewer._cloud.points) == sum(len(c) for c in snap.clouds)
+
+    # a click on a part's handle arrives from viser's thread pool; the page hears of it
+    with client.websocket_connect(f"/api/sessions/{sid}/events") as ws:
+        for _ in range(5):  # the snapshot
+            ws.receive_json()
+        handle = viewer._handles[3]
+        threading.Thread(target=lambda: handle._impl.click_cb[0].callback(None)).start()
+        for _ in range(50):
+            msg = ws.receive_json()
+            if msg["type"] == "selection":
+                break
+        assert msg == {"type": "selection", "part": 3}
+    assert wait_for(lambda: viewer._drawn.selected == 3)
+    # the view only watches: nothing moved
+    assert client.get(f"/api/sessions/{sid}").json()["n_steps"] == 0
+    # bad focus requests are 4xx
+    assert client.put("/api/viewer", json={"session_id": "ffff"}).status_code == 404
+    assert client.put("/api/viewer", json={"session_id": sid, "colouring": "x"}).status_code == 422
+
+
+def test_sample_colouring_cycles(make_client) -> None:
+    client = make_client(viewer=True, viser_port=free_port())
+    viewer = client.app.state.viewer
+    viewer.cycle_s = 0.1
+    sid = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
+    client.put("/api/viewer", json={"session_id": sid, "colouring": "samples"})
+    client.get(f"/api/sessions/{sid}/proposal")
+    assert wait_for(lambda: viewer._drawn is not None and len(viewer._drawn.samples) > 1)
+    start = viewer._sample
+    assert wait_for(lambda: viewer._sample >= start + 3)
+
+
+def test_missing_sim_is_a_session_error_not_a_dead_server(make_client) -> None:
+    client = make_client(robot="server.no_such_module:make_episode")
+    assert client.get("/").status_code == 200
+    sid = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
+    r = client.get(f"/api/sessions/{sid}/proposal")
+    assert r.status_code == 503 and "could not start" in r.json()["detail"]
+    s = client.get(f"/api/sessions/{sid}").json()
+    assert s["status"] == "error" and "no_such_module" in s["error"]
+    assert client.get("/api/config").status_code == 200
+    assert client.delete(f"/api/sessions/{sid}", headers=AUTH).status_code == 204
