@@ -170,6 +170,15 @@ class PartTracker:
         (`pushed=False`: the parts are searched for again, but the step count stays)."""
         return self._observe(views, rng=rng, pushed=pushed)
 
+    def look(self, views: list[View] | tuple[View, ...]) -> Perception:
+        """Perceive the views and show where the parts are in them (`last`), without tracking
+        or changing the parts (e.g. after restoring a saved state)."""
+        cloud, seg, kps, _ = self._perceive(views)
+        self._tree = cKDTree(cloud.points) if len(cloud) else None
+        members = [self._members(cloud, seg, c)[0] for c in self.centres]
+        self.last = Perception(cloud, seg, kps, members)
+        return self.last
+
     # ------------------------------------------------------------------ internals
 
     def _perceive(self, views: list[View] | tuple[View, ...]) -> tuple[Cloud, np.ndarray,

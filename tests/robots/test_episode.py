@@ -1,0 +1,90 @@
+"""The simulated segmentation episode (server.episode) and re-perception of its recording."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from core.segmentation.interaction_log import InteractionLog
+from robots.reperceive import reperceive
+from server.cli import main
+from server.episode import SimEpisode, make_sim_episode
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    rec = tmp_path_factory.mktemp("rec")
+    ep = make_sim_episode(scene="cluster4", seed=1, recording_dir=rec)
+    ep.rec_dir = rec
+    yield ep
+    ep.close()
+
+
+def test_protocol_round(episode: SimEpisode) -> None:
+    first = episode.reset()
+    n = first["n_parts"]
+    assert n > 5 and len(first["positions"]) == n
+    info = episode.parts()
+    assert len(info["centres"]) == len(info["normals"]) == len(info["clouds"]) == n
+    assert all(c.dtype == np.float32 and c.shape[1] == 3 for c in info["clouds"])
+    part = int(np.flatnonzero(info["reachable"])[0])
+    out = episode.push(part)
+    assert out["action"] == part
+    assert out["n_parts"] >= n and len(out["observed"]) == out["n_parts"]
+    assert set(out["observed"]) <= {-1, 0, 1}
+    assert out["observed"][part] in (-1, 1)  # the pushed part moved unless lost
+    gt = episode.ground_truth()
+    assert len(gt) == out["n_parts"] and set(gt) <= {-1, 0, 1, 2, 3}
+    json.dumps(episode.save_scene())
+
+
+def test_bad_pushes_change_nothing(episode: SimEpisode) -> None:
+    state = episode.save_scene()
+    n = episode.tracker.n_parts
+    for bad in (-1, n, 10_000):
+        with pytest.raises(ValueError, match="not a part"):
+            episode.push(bad)
+    with pytest.raises(ValueError):
+        episode.push(0, [0.0, 0.0, 1.0])
+    with pytest.raises(ValueError):
+        episode.push(0, [np.nan, 0.0, 0.0])
+    after = episode.save_scene()
+    assert after["robot"] == state["robot"] and after["tracker"] == state["tracker"]
+
+
+def test_save_restore_gives_the_same_next_push(episode: SimEpisode) -> None:
+    state = episode.save_scene()
+    reach = np.flatnonzero(episode.parts()["reachable"])
+    part = int(reach[-1])
+    # (pybullet's contact caches are not part of its saved state, so the comparison is
+    # restored against restored, not against the live simulation)
+    episode.restore_scene(state)
+    a = episode.push(part)
+    episode.restore_scene(state)
+    b = episode.push(part)
+    assert a == b
+
+
+def test_stop_latches(episode: SimEpisode) -> None:
+    episode.stop()
+    with pytest.raises(RuntimeError):
+        episode.push(int(np.flatnonzero(episode.parts()["reachable"])[0]))
+    episode.reset_stop()
+
+
+def test_reperceive_recording(episode: SimEpisode, tmp_path, capsys) -> None:
+    log = reperceive(str(episode.rec_dir))
+    assert log.n_steps >= 2
+    assert log.ground_truth is not None
+    # another radius: other parts, same pushes
+    log2 = reperceive(str(episode.rec_dir), radius=0.08)
+    assert log2.n_steps == log.n_steps
+    assert log2.n_parts < log.n_parts
+    out = tmp_path / "log.json"
+    assert main(["reperceive", str(episode.rec_dir), "--radius", "0.05", "--out", str(out)]) == 0
+    assert InteractionLog.load(out).provenance["settings"]["part_radius"] == 0.05
+    assert main(["reperceive", str(tmp_path)]) == 2
+    assert main(["reperceive", str(episode.rec_dir), "--radius", "-1"]) == 2
+    assert "error" in capsys.readouterr().err
