@@ -182,6 +182,10 @@ class Viewer:
         self.loop = asyncio.get_running_loop()
         self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
         self.server.scene.set_up_direction("+z")
+        # the table top, seen from the operator's side of the robot
+        self.server.initial_camera.position = (0.55, -0.75, 0.6)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self.server.scene.add_frame("/robot", axes_length=0.1, axes_radius=0.004)
         self.server.scene.add_grid("/table", width=1.2, height=1.2, cell_size=0.1, position=(0, 0, 0))
         gui = self.server.gui.add_dropdown(
