@@ -1,0 +1,273 @@
+"""`nudge bench pipeline`: van Hoof et al. (2014) Sec. IV-B in simulation, from pixels.
+
+N scenes of four touching catalogue objects ("cluster4"), P random pushes each, with the real
+perception (`server.episode.SimEpisode`: rendering, fused cloud, parts, SIFT, RANSAC). The same
+logs are scored after every push by the Gibbs sampler, pairwise and rigid; an "oracle" column
+feeds the sampler the simulator's true movement of every born part instead of the tracker's,
+which shows what perception costs. Tracker figures against the simulator's truth: false and
+missed movement, loss rate and loss durations (the paper's Table I), part purity and drift of
+part centres. Seconds per push split into render / perceive (cloud, segments, SIFT, RANSAC) /
+push (physics) / infer (sampling).
+
+Writes quality.png, tracker.png, results.json and the logs (interaction-log JSON, replayable
+with `nudge segment`) into --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from core.parts.tracker import TrackerConfig
+from core.segmentation.baselines import pairwise, rigid
+from core.segmentation.gibbs import GibbsConfig, sample_posterior
+from core.segmentation.interaction_log import UNSEEN, InteractionLog
+from core.segmentation.quality import fowlkes_mallows
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenes", type=int, default=15)
+    parser.add_argument("--pushes", type=int, default=15)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--samples", type=int, default=200, help="Gibbs samples per posterior")
+    parser.add_argument("--radius", type=float, default=0.06, help="part radius, metres")
+    parser.add_argument("--plain", action="store_true",
+                        help="the paper's plain ball parts (no surface segments)")
+    parser.add_argument("--scene", default="cluster4")
+    parser.add_argument("--out", default="bench-out/pipeline")
+
+
+def _log(n: int, actions: list[int], rows: list[np.ndarray], born: np.ndarray,
+         positions: np.ndarray, gt: list[int], prov: dict[str, Any]) -> InteractionLog:
+    obs = np.full((len(rows), n), UNSEEN, np.int8)
+    for t, r in enumerate(rows):
+        obs[t, : len(r)] = r
+    return InteractionLog(n, np.asarray(actions, np.int64), obs, positions=positions, born=born,
+                          ground_truth=tuple(g if g >= 0 else None for g in gt),
+                          provenance=prov)
+
+
+def _quality(log: InteractionLog, method: str, samples: int, rng: np.random.Generator
+             ) -> tuple[list[float], float]:
+    out, secs = [], 0.0
+    for t in range(log.n_steps + 1):
+        pre = log.prefix(t)
+        t0 = time.perf_counter()
+        if method == "gibbs":
+            C = sample_posterior(pre, GibbsConfig(n_samples=samples), rng).coassignment()
+        elif method == "pairwise":
+            C = pairwise(pre)
+        else:
+            C = rigid(pre)
+        secs += time.perf_counter() - t0
+        out.append(fowlkes_mallows(C, list(log.ground_truth), mask=log.born_by(t)))
+    return out, secs / max(1, log.n_steps + 1)
+
+
+def _loss_runs(lost: np.ndarray) -> list[int]:
+    """Lengths of runs of consecutive lost steps per part, (T, N) bool."""
+    runs = []
+    for j in range(lost.shape[1]):
+        k = 0
+        for v in lost[:, j]:
+            if v:
+                k += 1
+            elif k:
+                runs.append(k)
+                k = 0
+        if k:
+            runs.append(k)
+    return runs
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    from server.episode import SimEpisode
+
+    if args.scenes < 1 or args.pushes < 1 or args.samples < 1 or not args.radius > 0:
+        raise ValueError("scenes, pushes, samples and radius must be positive")
+    out = Path(args.out)
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    try:
+        from server.version import code_version
+
+        version = code_version()
+    except ImportError:
+        version = "unknown"
+    policy_seq, sampler_seq = np.random.SeedSequence(args.seed).spawn(2)
+    policy_rng = np.random.default_rng(policy_seq)
+    sampler_rng = np.random.default_rng(sampler_seq)
+    tracker_cfg = TrackerConfig(radius=args.radius, segments=None) if args.plain else \
+        TrackerConfig(radius=args.radius)
+    methods = ("gibbs", "pairwise", "rigid", "oracle")
+    curves: dict[str, list[list[float]]] = {m: [] for m in methods}
+    stage: dict[str, list[float]] = {"render": [], "perceive": [], "push": [], "infer": []}
+    counts = {"false": 0, "still_seen": 0, "missed": 0, "moved_seen": 0, "lost": 0,
+              "tracked": 0, "refused": 0}
+    runs: list[int] = []
+    purity: list[float] = []
+    drift_share: list[float] = []
+    n_parts: list[int] = []
+    bar = tqdm(total=args.scenes * args.pushes, desc="pipeline", file=sys.stderr)
+    for s in range(args.scenes):
+        scene_seed = args.seed * 1000 + s
+        ep = SimEpisode(args.scene, scene_seed, tracker=tracker_cfg)
+        try:
+            first = ep.reset()
+            actions: list[int] = []
+            rows: list[np.ndarray] = []
+            oracle: list[np.ndarray] = []
+            for _ in range(args.pushes):
+                info = ep.parts()
+                cand = np.flatnonzero(info["reachable"])
+                if len(cand) == 0:
+                    break
+                part = int(policy_rng.choice(cand))
+                try:
+                    res = ep.push(part)
+                except ValueError:
+                    counts["refused"] += 1
+                    bar.update(1)
+                    continue
+                actions.append(part)
+                o = np.asarray(res["observed"], np.int8)
+                rows.append(o)
+                tm = ep.true_moved.astype(np.int8)
+                born_now = ep.tracker.born == ep.tracker.n_steps
+                tm[born_now] = UNSEEN
+                known = np.asarray(ep._truth["links"]) >= 0
+                tm[~known] = UNSEEN
+                oracle.append(tm)
+                for k in ("render", "perceive", "push"):
+                    stage[k].append(ep.timings.get(k, 0.0))
+                old = ~born_now & known
+                seen = old & (o >= 0)
+                still = seen & (tm == 0)
+                moved = seen & (tm == 1)
+                counts["still_seen"] += int(still.sum())
+                counts["false"] += int((o[still] == 1).sum())
+                counts["moved_seen"] += int(moved.sum())
+                counts["missed"] += int((o[moved] == 0).sum())
+                counts["tracked"] += int(old.sum())
+                counts["lost"] += int((old & (o < 0)).sum())
+                bar.update(1)
+            report = ep.truth_report()
+            n = ep.tracker.n_parts
+            n_parts.append(n)
+            purity += list(np.asarray(ep._truth["purity"])[~np.isnan(ep._truth["purity"])])
+            d = report["drift"][~np.isnan(report["drift"])]
+            drift_share.append(float(np.mean(d > 0.03)) if len(d) else float("nan"))
+            if not actions:
+                continue
+            gt = ep.ground_truth()
+            prov = {"code_version": version, "seed": scene_seed, "scene": args.scene,
+                    "settings": {"part_radius": args.radius, "movement_threshold": 0.03,
+                                 "samples": args.samples, "segments": not args.plain,
+                                 "camera": [ep.robot.config.camera.width,
+                                            ep.robot.config.camera.height],
+                                 "views": len(ep.robot.config.views),
+                                 "renderer": "pybullet TinyRenderer"}}
+            log = _log(n, actions, rows, ep.tracker.born, ep.tracker.positions, gt, prov)
+            olog = _log(n, actions, oracle, ep.tracker.born, ep.tracker.positions, gt,
+                        {**prov, "oracle": True})
+            lost = (log.observed == UNSEEN) & (np.arange(log.n_steps)[:, None] >= log.born)
+            runs += _loss_runs(lost)
+            log.dump(out / "logs" / f"scene_{s:02d}.json")
+            olog.dump(out / "logs" / f"scene_{s:02d}_oracle.json")
+            for m in methods:
+                q, secs = _quality(olog if m == "oracle" else log,
+                                   "gibbs" if m == "oracle" else m, args.samples, sampler_rng)
+                q = q + [q[-1]] * (args.pushes + 1 - len(q))
+                curves[m].append(q)
+                if m == "gibbs":
+                    stage["infer"].append(secs)
+            del first
+        finally:
+            ep.close()
+    bar.close()
+    summary_curves = {}
+    for m, qs in curves.items():
+        a = np.asarray(qs, float)
+        if a.size == 0:
+            continue
+        se = a.std(axis=0, ddof=1) / np.sqrt(len(a)) if len(a) > 1 else np.zeros(a.shape[1])
+        summary_curves[m] = {"mean": a.mean(axis=0).round(4).tolist(), "se": se.round(4).tolist()}
+
+    def reach(m: str) -> float | None:
+        if m not in summary_curves:
+            return None
+        hit = [i for i, v in enumerate(summary_curves[m]["mean"]) if v >= 0.85]
+        return hit[0] if hit else None
+
+    mean = {k: float(np.mean(v)) if v else 0.0 for k, v in stage.items()}
+    hist = np.bincount(np.asarray(runs, int), minlength=6)[1:] if runs else np.zeros(5, int)
+    figures = {
+        "seconds_per_push": round(sum(mean.values()), 3),
+        **{f"seconds_{k}": round(v, 3) for k, v in mean.items()},
+        "false_movement": round(counts["false"] / max(1, counts["still_seen"]), 4),
+        "missed_movement": round(counts["missed"] / max(1, counts["moved_seen"]), 4),
+        "lost_rate": round(counts["lost"] / max(1, counts["tracked"]), 4),
+        "purity_ge_90": round(float(np.mean(np.asarray(purity) >= 0.9)), 4) if purity else None,
+        "drift_gt_3cm_final": round(float(np.nanmean(drift_share)), 4) if drift_share else None,
+        "parts_mean": round(float(np.mean(n_parts)), 1) if n_parts else 0,
+        "refused_pushes": counts["refused"],
+        "loss_runs_1_2_3_4_5plus": [int(x) for x in hist[:4]] + [int(hist[4:].sum())],
+        **{f"pushes_to_085_{m}": reach(m) for m in methods},
+    }
+    plots = _plots(out, summary_curves, figures)
+    result = {
+        "experiment": "pipeline",
+        "config": {"scenes": args.scenes, "pushes": args.pushes, "seed": args.seed,
+                   "samples": args.samples, "radius": args.radius, "scene": args.scene,
+                   "segments": not args.plain, "code_version": version,
+                   "tracker": tracker_cfg.to_dict()},
+        "curves": summary_curves,
+        "figures": figures,
+        "plots": plots,
+        "seconds": round(time.perf_counter() - t_start, 1),
+    }
+    (out / "results.json").write_text(json.dumps({**result, "raw": curves}), encoding="utf-8")
+    return result
+
+
+def _plots(out: Path, curves: dict[str, Any], figures: dict[str, Any]) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for m, c in curves.items():
+        x = np.arange(len(c["mean"]))
+        mu, se = np.asarray(c["mean"]), np.asarray(c["se"])
+        ax.plot(x, mu, label=m, ls="--" if m == "oracle" else "-")
+        ax.fill_between(x, mu - se, mu + se, alpha=0.2)
+    ax.axhline(0.85, color="grey", lw=0.5)
+    ax.set_xlabel("pushes")
+    ax.set_ylabel("Fowlkes-Mallows")
+    ax.set_ylim(0, 1)
+    ax.legend()
+    ax.set_title("segmentation from pixels (simulation)")
+    fig.tight_layout()
+    p1 = out / "quality.png"
+    fig.savefig(p1, dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 3))
+    keys = ["false_movement", "missed_movement", "lost_rate", "drift_gt_3cm_final"]
+    vals = [figures[k] or 0.0 for k in keys]
+    ax.bar(range(len(keys)), vals)
+    ax.set_xticks(range(len(keys)), ["false mv", "missed mv", "lost", "drift>3cm"])
+    ax.set_ylim(0, 1)
+    ax.set_title(f"tracker (purity>=0.9: {figures['purity_ge_90']})")
+    fig.tight_layout()
+    p2 = out / "tracker.png"
+    fig.savefig(p2, dpi=120)
+    plt.close(fig)
+    return [str(p1), str(p2)]
