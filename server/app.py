@@ -42,7 +42,7 @@ def create_app(settings: Settings) -> FastAPI:
         if settings.viewer:
             from server.viewer import Viewer
 
-            viewer = Viewer(settings.viser_host, settings.viser_port, manager)
+            viewer = Viewer(settings.viser_host, settings.viser_port, manager, cycle_s=settings.viewer_cycle_s)
             viewer.start()
             app.state.viewer = viewer
         await manager.restore()

@@ -33,5 +33,5 @@ def serve(args: Any) -> int:
         print(f"operator token: {settings.operator_token}", file=sys.stderr, flush=True)
     else:
         print("operator token: from NUDGE_OPERATOR_TOKEN", file=sys.stderr, flush=True)
-    uvicorn.run(app, host=host, port=settings.port, log_level="warning", ws="websockets")
+    uvicorn.run(app, host=host, port=settings.port, log_level="warning", ws="websockets-sansio")
     return 0

@@ -46,6 +46,8 @@ class Settings(BaseSettings):
     alternatives: int = Field(5, ge=1, le=50)
     #: start the viser 3-D view (off in some tests).
     viewer: bool = True
+    #: seconds between the 3-D view's posterior samples when it cycles through them
+    viewer_cycle_s: float = Field(0.8, ge=0.02, le=60.0, allow_inf_nan=False)
     #: seconds a robot act may take before it is aborted and the stop latched.
     act_timeout_s: float = Field(120.0, gt=0, allow_inf_nan=False)
 

@@ -208,3 +208,8 @@ def slow_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:
 def narrow_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:
     """A synthetic scene whose workspace (radius 0.24 m) leaves some parts out of reach."""
     return SyntheticEpisode(scene, seed, workspace_m=0.24)
+
+
+def dense_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:
+    """A synthetic scene of 20 parts x 1000 points = 20k points (the 3-D stream benchmark)."""
+    return SyntheticEpisode(scene, seed, parts_per_object=5, n_hidden=0, points_per_part=1000)

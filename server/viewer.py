@@ -327,7 +327,8 @@ class Viewer:
     def _recolour(self, snap: Snapshot) -> None:
         colours = part_colours(snap, self.colouring, self._sample)
         for i, h in enumerate(self._handles):
-            if i < len(colours):
+            # one message per changed handle only: most parts keep their colour
+            if i < len(colours) and tuple(h.color) != tuple(int(x) for x in colours[i]):
                 h.color = tuple(int(x) for x in colours[i])
         if self._cloud is not None and len(self._offsets) > 1:
             per_point = np.repeat(colours[: len(self._offsets) - 1], np.diff(self._offsets), axis=0)
