@@ -44,8 +44,9 @@ def _logaddexp(a, b):
 
 @njit(cache=True, nogil=True)
 def _tables(atom_obj, n_obj, atom_size, lr, l1r, off, tab_p, tab_n):
-    """tab_{p,n}[u, r, off[u, k] + n1]: log p(o_k | s_u, theta_r) of object k with n1 of its
-    parts seen moving (the rest still), pushed (p) or not (n)."""
+    """tab_{p,n}[u, off[u, k] + n1, r]: log p(o_k | s_u, theta_r) of object k with n1 of its
+    parts seen moving (the rest still), pushed (p) or not (n). The draws r are the last axis so
+    that summing over objects runs over contiguous vectors."""
     n_u, n_r = lr.shape[0], lr.shape[1]
     n_atoms = atom_obj.shape[1]
     for u in range(n_u):
@@ -63,14 +64,14 @@ def _tables(atom_obj, n_obj, atom_size, lr, l1r, off, tab_p, tab_n):
                     n0 = sizes[k] - n1
                     moved = n1 * lr[u, r, 2] + n0 * l1r[u, r, 2]
                     still = n1 * lr[u, r, 3] + n0 * l1r[u, r, 3]
-                    tab_p[u, r, off[u, k] + n1] = _logaddexp(lr[u, r, 0] + moved, l1r[u, r, 0] + still)
-                    tab_n[u, r, off[u, k] + n1] = _logaddexp(lr[u, r, 1] + moved, l1r[u, r, 1] + still)
+                    tab_p[u, off[u, k] + n1, r] = _logaddexp(lr[u, r, 0] + moved, l1r[u, r, 0] + still)
+                    tab_n[u, off[u, k] + n1, r] = _logaddexp(lr[u, r, 1] + moved, l1r[u, r, 1] + still)
 
 
 @njit(cache=True, nogil=True)
 def _mi_kernel(atom_obj, n_obj, atom_size, logw, gen_rates, off, tab_p, tab_n, cand_atoms, n_obs,
                rng):
-    n_u, n_r = tab_p.shape[0], tab_p.shape[1]
+    n_u, n_r = tab_p.shape[0], tab_p.shape[2]
     n_g = gen_rates.shape[1]
     n_atoms = atom_obj.shape[1]
     k_max = 1
@@ -118,17 +119,20 @@ def _mi_kernel(atom_obj, n_obj, atom_size, logw, gen_rates, off, tab_p, tab_n, c
                 for a in range(n_atoms):
                     n1[atom_obj[v, a]] += ones[a]
                 pv = atom_obj[v, c]
+                for r2 in range(n_r):
+                    lp_r[r2] = 0.0
+                for k in range(n_obj[v]):
+                    row = off[v, k] + n1[k]
+                    if k == pv:
+                        for r2 in range(n_r):
+                            lp_r[r2] += tab_p[v, row, r2]
+                    else:
+                        for r2 in range(n_r):
+                            lp_r[r2] += tab_n[v, row, r2]
                 mx = -np.inf
                 for r2 in range(n_r):
-                    s = 0.0
-                    for k in range(n_obj[v]):
-                        if k == pv:
-                            s += tab_p[v, r2, off[v, k] + n1[k]]
-                        else:
-                            s += tab_n[v, r2, off[v, k] + n1[k]]
-                    lp_r[r2] = s
-                    if s > mx:
-                        mx = s
+                    if lp_r[r2] > mx:
+                        mx = lp_r[r2]
                 acc = 0.0
                 for r2 in range(n_r):
                     acc += math.exp(lp_r[r2] - mx)
@@ -152,12 +156,14 @@ def mutual_information(
     *,
     n_obs: int = 100,
     n_seg: int = 100,
-    n_rates: int = 16,
+    n_rates: int | None = None,
 ) -> np.ndarray:
     """(len(candidates),) expected information gain in nats of pushing each candidate part.
 
     n_obs is J (joint samples of (s, o)), n_seg is K (posterior samples of s, merged when
-    identical), n_rates the rate draws pooled per merged segmentation. Candidates must be born.
+    identical), n_rates the rate draws pooled per merged segmentation (None: 16 when there
+    are ~100 distinct segmentations, up to 128 when there are few, where they cost little and
+    matter most: with few steps the rate posteriors are broad). Candidates must be born.
     """
     cand = np.asarray(candidates, dtype=np.int64).reshape(-1)
     active_idx = np.flatnonzero(posterior.active)
@@ -173,6 +179,10 @@ def mutual_information(
     uniq, inverse, counts = np.unique(labels, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
     n_u = len(uniq)
+    if n_rates is None:
+        n_rates = int(np.clip(1600 // n_u, 16, 128))
+    if n_rates < 1:
+        raise ValueError("n_rates must be >= 1")
     rates = _rate_draws(posterior, pick, inverse, n_u, n_rates, rng)
     gen_rates = _rate_draws(posterior, pick, inverse, n_u, n_rates, rng)
     _, atom_of_part, first = _atoms(uniq)
@@ -182,8 +192,8 @@ def mutual_information(
     n_r = rates.shape[1]
     width = len(active_idx) + int(n_obj.max()) + 1
     off = np.zeros((n_u, int(n_obj.max()) + 1), np.int64)
-    tab_p = np.zeros((n_u, n_r, width))
-    tab_n = np.zeros((n_u, n_r, width))
+    tab_p = np.zeros((n_u, width, n_r))
+    tab_n = np.zeros((n_u, width, n_r))
     _tables(atom_obj, n_obj, atom_size, np.log(rates), np.log1p(-rates), off, tab_p, tab_n)
     cand_atoms = atom_of_part[where[cand]]
     uniq_atoms, back = np.unique(cand_atoms, return_inverse=True)

@@ -1,0 +1,132 @@
+"""The spatial likelihood of van Hoof et al. (2014) Sec. III-D and the learning of its
+parameters from segmented scenes.
+
+Part positions of object k on the table plane are x_i ~ N(phi_k, sigma I) with
+phi_k ~ N(0, v I); phi_k is integrated out in closed form. Per object with n parts and, per
+coordinate, S = sum x, Q = sum x^2 (the covariance is sigma I + v 1 1^T):
+
+    log p = -n log(2 pi sigma) - log((sigma + n v) / sigma)
+            - (Q_x + Q_y - v (S_x^2 + S_y^2) / (sigma + n v)) / (2 sigma)
+
+(the compiled sampler uses the same expression). sigma and v are variances (m^2): the
+paper writes N(phi, sigma I), which makes sigma a variance. Learning maximises the summed log
+marginal likelihood over labelled scenes in (log sigma, log v) with L-BFGS and the analytic
+gradient. Another feature (e.g. colour) is another term of this shape: a per-object log
+marginal over sufficient statistics, added to the Gibbs conditionals.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize
+
+from core.segmentation.gibbs import VisualPrior
+
+
+@dataclass(frozen=True)
+class ObjectStats:
+    """Sufficient statistics of the centred table-plane positions of one object's parts."""
+
+    n: int
+    s2: float  # S_x^2 + S_y^2
+    q: float  # Q_x + Q_y
+
+
+def object_stats(xy: np.ndarray, labels: Sequence[object | None]) -> list[ObjectStats]:
+    """Per labelled object, the statistics of its parts' (x, y) (already centred), (N, 2)."""
+    xy = np.asarray(xy, dtype=float)
+    groups: dict[object, list[int]] = {}
+    for i, lab in enumerate(labels):
+        if lab is not None:
+            groups.setdefault(lab, []).append(i)
+    out = []
+    for idx in groups.values():
+        p = xy[idx]
+        s = p.sum(axis=0)
+        out.append(ObjectStats(len(idx), float(s @ s), float((p * p).sum())))
+    return out
+
+
+def log_marginal(stats: Sequence[ObjectStats], sigma: float, v: float) -> float:
+    """Sum over objects of log p(positions of object k | sigma, v), phi_k integrated out."""
+    total = 0.0
+    for st in stats:
+        a = sigma + st.n * v
+        total += (-st.n * np.log(2 * np.pi * sigma) - np.log(a / sigma)
+                  - (st.q - v * st.s2 / a) / (2 * sigma))
+    return float(total)
+
+
+def _objective(theta: np.ndarray, n: np.ndarray, s2: np.ndarray, q: np.ndarray):
+    """Negative log marginal and its gradient in (log sigma, log v)."""
+    sigma, v = np.exp(theta)
+    a = sigma + n * v
+    f = -n * np.log(2 * np.pi * sigma) - np.log(a / sigma) - (q - v * s2 / a) / (2 * sigma)
+    # d/d sigma and d/d v of each object's term
+    r = q - v * s2 / a
+    df_ds = -n / sigma - 1 / a + 1 / sigma + r / (2 * sigma**2) - v * s2 / (2 * sigma * a**2)
+    df_dv = -n / a + (s2 / a - v * s2 * n / a**2) / (2 * sigma)
+    grad = np.array([df_ds.sum() * sigma, df_dv.sum() * v])
+    return -float(f.sum()), -grad
+
+
+def learn_prior(scenes: Sequence[tuple[np.ndarray, Sequence[object | None]]]) -> VisualPrior:
+    """sigma, v maximising the marginal likelihood of labelled scenes.
+
+    scenes: (xy (N, 2) centred on the scene, labels per part, None = unlabelled).
+    """
+    stats = [st for xy, labels in scenes for st in object_stats(xy, labels)]
+    if not stats or sum(st.n for st in stats) < 2:
+        raise ValueError("learning the visual prior needs at least one labelled scene with parts")
+    n = np.array([st.n for st in stats], float)
+    s2 = np.array([st.s2 for st in stats])
+    q = np.array([st.q for st in stats])
+    spread = max(float(q.sum() / (2 * n.sum())), 1e-6)
+    x0 = np.log([spread / 4, spread])
+    res = minimize(_objective, x0, args=(n, s2, q), jac=True, method="L-BFGS-B",
+                   bounds=[(-25.0, 5.0), (-25.0, 5.0)])
+    sigma, v = np.exp(res.x)
+    return VisualPrior(sigma=float(sigma), v=float(v))
+
+
+def centred_xy(positions: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """(N, 2) table-plane coordinates centred on the (masked) scene."""
+    xy = np.asarray(positions, float)[:, :2]
+    keep = np.ones(len(xy), bool) if mask is None else np.asarray(mask, bool)
+    return xy - xy[keep].mean(axis=0) if keep.any() else xy
+
+
+def save_prior(prior: VisualPrior, path: str | Path, **info: object) -> None:
+    Path(path).write_text(json.dumps({"format": "nudge.visual-prior/1", "sigma": prior.sigma,
+                                      "v": prior.v, **info}))
+
+
+def load_prior(path: str | Path) -> VisualPrior:
+    """Read a prior file; ValueError (one line) if malformed."""
+    try:
+        obj = json.loads(Path(path).read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc.msg})") from None
+    if not isinstance(obj, dict) or obj.get("format") != "nudge.visual-prior/1":
+        raise ValueError(f"{path}: not a visual prior (format nudge.visual-prior/1)")
+    try:
+        return VisualPrior(sigma=float(obj["sigma"]), v=float(obj["v"]))
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"{path}: sigma and v must be positive numbers") from None
+
+
+def builtin_prior(n_scenes: int = 20, seed: int = 0) -> VisualPrior:
+    """The prior learned on `n_scenes` labelled synthetic scenes (`synthetic.py`, four objects
+    in one cluster), deterministic given the seed."""
+    from core.segmentation.synthetic import SyntheticConfig, SyntheticScene
+
+    scenes = []
+    for ss in np.random.SeedSequence(seed).spawn(n_scenes):
+        scene = SyntheticScene(SyntheticConfig(), np.random.default_rng(ss))
+        scenes.append((centred_xy(scene.first_seen), scene.ground_truth))
+    return learn_prior(scenes)

@@ -1,0 +1,69 @@
+"""The spatial likelihood: closed form against numerical integration, learning recovers truth."""
+
+import numpy as np
+from scipy import integrate
+from scipy.optimize import approx_fprime
+from scipy.stats import norm
+
+from core.segmentation.visual import (
+    _objective,
+    builtin_prior,
+    learn_prior,
+    load_prior,
+    log_marginal,
+    object_stats,
+    save_prior,
+)
+
+
+def test_closed_form_matches_numerical_integration():
+    xy = np.array([[0.02, -0.01], [0.05, 0.01], [0.03, 0.04]])
+    sigma, v = 0.02**2, 0.05**2
+    closed = log_marginal(object_stats(xy, [0, 0, 0]), sigma, v)
+    # phi integrated per coordinate (the coordinates are independent)
+    total = 0.0
+    for d in range(2):
+        def f(phi, d=d):
+            return np.prod(norm.pdf(xy[:, d], phi, np.sqrt(sigma))) * norm.pdf(phi, 0, np.sqrt(v))
+        val, _ = integrate.quad(f, -1, 1, points=[xy[:, d].mean()], epsabs=0, epsrel=1e-10)
+        total += np.log(val)
+    assert np.isclose(closed, total, rtol=1e-7)
+
+
+def test_gradient_is_exact():
+    rng = np.random.default_rng(0)
+    n = np.array([3.0, 5.0, 1.0])
+    s2 = rng.uniform(0, 0.01, 3)
+    q = s2 / n + rng.uniform(0.001, 0.01, 3)
+    theta = np.log([0.001, 0.01])
+    _, grad = _objective(theta, n, s2, q)
+    num = approx_fprime(theta, lambda t: _objective(t, n, s2, q)[0], 1e-7)
+    assert np.allclose(grad, num, rtol=1e-4, atol=1e-4)
+
+
+def test_learning_recovers_the_generating_values():
+    rng = np.random.default_rng(1)
+    sigma, v = 0.03**2, 0.15**2
+    scenes = []
+    for _ in range(60):
+        labels = np.repeat(np.arange(4), 6)
+        phi = rng.normal(0, np.sqrt(v), (4, 2))
+        xy = phi[labels] + rng.normal(0, np.sqrt(sigma), (24, 2))
+        scenes.append((xy, labels.tolist()))
+    prior = learn_prior(scenes)
+    assert abs(np.log(prior.sigma / sigma)) < 0.15
+    assert abs(np.log(prior.v / v)) < 0.3
+
+
+def test_builtin_prior_is_deterministic_and_saved_priors_round_trip(tmp_path):
+    a, b = builtin_prior(), builtin_prior()
+    assert a == b and a.sigma < a.v
+    save_prior(a, tmp_path / "p.json", scenes=20)
+    assert load_prior(tmp_path / "p.json") == a
+    (tmp_path / "bad.json").write_text('{"format": "nudge.visual-prior/1", "sigma": -1, "v": 1}')
+    try:
+        load_prior(tmp_path / "bad.json")
+    except ValueError as exc:
+        assert "positive" in str(exc)
+    else:
+        raise AssertionError("a negative sigma was accepted")
