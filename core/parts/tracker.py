@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 
 from core.parts.cloud import Cloud, View, fuse
 from core.parts.keypoints import Keypoints, detect, match
-from core.parts.ransac import ransac_rigid
+from core.parts.ransac import fit_rigid, ransac_rigid
 from core.parts.segments import SegmentConfig, segment
 
 
@@ -58,6 +58,8 @@ class TrackerConfig:
         visible_distance: a part is visible in a cloud that has a point this close to its
             centre.
         search_radius: how far from its last place a part's key points are looked for.
+        min_part_keypoints: fewest key points for a new part (fewer could never satisfy
+            RANSAC's six inliers reliably; such a part would only ever be "not seen").
     """
 
     radius: float = 0.06
@@ -76,6 +78,7 @@ class TrackerConfig:
     contrast_threshold: float = 0.03
     visible_distance: float = 0.015
     search_radius: float = 0.15
+    min_part_keypoints: int = 12
 
     def __post_init__(self) -> None:
         if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
@@ -147,6 +150,7 @@ class PartTracker:
         self.positions = np.zeros((0, 3))
         self.normals = np.zeros((0, 3))
         self.born = np.zeros(0, np.int64)
+        self.last_seen = np.zeros(0, np.int64)  # step count when last confirmed
         self.n_steps = 0
         self.part_keypoints: list[Keypoints] = []
         self.last: Perception | None = None
@@ -228,11 +232,19 @@ class PartTracker:
                 if fit is None:
                     continue
                 n_inl[i] = fit.n_inliers
-                c_new = fit.apply(self.centres[i])
+                c_new = fit.apply(self.centres[i])  # the paper's transform
                 disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
                 observed[i] = 1 if disp[i] > cfg.move_threshold else 0
-                self.centres[i] = c_new
-                self.normals[i] = fit.R @ self.normals[i]
+                if observed[i] == 1 and self.last_seen[i] < self.n_steps - 1:
+                    # Found again after being lost: it moved, but not necessarily now.
+                    observed[i] = -1
+                self.last_seen[i] = self.n_steps
+                # The part is carried along by the least-squares fit on the inliers (steadier
+                # than a 3-point sample; the moved/still decision above is the paper's).
+                inl = pairs[fit.inliers]
+                R_ls, t_ls = fit_rigid(pk.points[inl[:, 0]], kps.points[inl[:, 1]])
+                self.centres[i] = R_ls @ self.centres[i] + t_ls
+                self.normals[i] = R_ls @ self.normals[i]
                 confirmed[i] = True
         if not pushed:
             # After a change by hand nothing is "seen moving": the observation only re-finds
@@ -340,6 +352,11 @@ class PartTracker:
             pts = free[inv == k]
             mean = cloud.points[pts].mean(axis=0)
             c = cloud.points[pts[np.argmin(np.linalg.norm(cloud.points[pts] - mean, axis=1))]]
+            # A part needs key points to be tracked at all; one without enough would only
+            # ever be "not seen".
+            s_c = int(seg[pts[0]])
+            if len(self._kp_members(kps, kp_seg, c, s_c)) < cfg.min_part_keypoints:
+                continue
             new_centres.append(c)
         if not new_centres:
             return 0
@@ -350,6 +367,7 @@ class PartTracker:
         self.positions = np.r_[self.positions, C]
         self.normals = np.r_[self.normals, np.zeros_like(C)]
         self.born = np.r_[self.born, np.full(len(C), self.n_steps, np.int64)]
+        self.last_seen = np.r_[self.last_seen, np.full(len(C), self.n_steps, np.int64)]
         self.part_keypoints += [Keypoints.empty() for _ in range(len(C))]
         got = self._reanchor(cloud, seg, kps, kp_seg, np.arange(start, self.n_parts))
         members.update(got)
@@ -366,7 +384,7 @@ class PartTracker:
         kp_desc = (np.concatenate([k.descriptors for k in self.part_keypoints])
                    if self.part_keypoints else np.zeros((0, 128), np.float32))
         np.savez_compressed(buf, centres=self.centres, positions=self.positions,
-                            normals=self.normals, born=self.born, lens=lens, kp_pts=kp_pts,
+                            normals=self.normals, born=self.born, last_seen=self.last_seen, lens=lens, kp_pts=kp_pts,
                             kp_desc=np.round(kp_desc).clip(0, 255).astype(np.uint8))
         return {"config": self.config.to_dict(), "n_steps": self.n_steps,
                 "arrays": base64.b64encode(buf.getvalue()).decode("ascii")}
@@ -378,6 +396,7 @@ class PartTracker:
         z = np.load(io.BytesIO(base64.b64decode(state["arrays"])))
         t.centres, t.positions, t.normals = z["centres"], z["positions"], z["normals"]
         t.born = z["born"]
+        t.last_seen = z["last_seen"]
         t.n_steps = int(state["n_steps"])
         ends = np.cumsum(z["lens"])
         starts = ends - z["lens"]

@@ -62,6 +62,13 @@ def test_fuse_drops_table_and_robot(apart_scene: PybulletRobot) -> None:
 def test_parts_cover_the_cloud_and_are_pure() -> None:
     with PybulletRobot(CFG, "cluster4", seed=2) as robot:
         obs = robot.observe()
+        # without the key point rule for new parts the grid covers the whole cloud
+        every = PartTracker(TrackerConfig(min_part_keypoints=0))
+        every.first(_views(obs))
+        covered = np.zeros(len(every.last.cloud), bool)
+        for m in every.last.members:
+            covered[m] = True
+        assert covered.mean() > 0.95
         tracker = PartTracker()
         res = tracker.first(_views(obs))
         assert tracker.n_parts == res.n_new > 8
@@ -70,7 +77,8 @@ def test_parts_cover_the_cloud_and_are_pure() -> None:
         covered = np.zeros(len(p.cloud), bool)
         for m in p.members:
             covered[m] = True
-        assert covered.mean() > 0.95
+        assert covered.mean() > 0.8  # texture-poor patches get no part
+        assert min(len(k) for k in tracker.part_keypoints) >= 12
         # every part is a ball of radius r around its centre
         for c, m in zip(tracker.centres, p.members, strict=True):
             assert np.linalg.norm(p.cloud.points[m] - c, axis=1).max() <= 0.06 + 1e-9
