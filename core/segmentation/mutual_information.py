@@ -89,7 +89,11 @@ def _mi_kernel(atom_obj, n_obj, atom_size, logw, gen_rates, off, tab_p, tab_n, c
     lp_v = np.zeros(n_u)
     lp_r = np.zeros(n_r)
     log_r = math.log(n_r)
+    start = rng.copy()
     for ci in range(cand_atoms.shape[0]):
+        # common random numbers: every candidate sees the same stream, so the differences
+        # between candidates (what the ranking needs) carry far less noise than the values
+        rng[:] = start
         c = cand_atoms[ci]
         total = 0.0
         for _j in range(n_obs):

@@ -45,6 +45,8 @@ class SyntheticConfig:
         p_false: probability that the tracker reports the wrong movement of a part.
         losses: the lost-steps table (low, high, share), for a horizon of 15 steps.
         horizon: number of pushes the loss schedule is drawn for.
+        cluster_sizes: objects per cluster (overrides `n_clusters`), e.g. (3, 1) for a
+            cluster of three and an isolated object.
     """
 
     n_objects: int = 4
@@ -58,6 +60,7 @@ class SyntheticConfig:
     p_false: float = 0.01
     losses: tuple[tuple[int, int, float], ...] = TABLE_I_LOSSES
     horizon: int = 15
+    cluster_sizes: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.n_objects < 1 or self.n_out_of_reach < 0 or self.n_clusters < 1:
@@ -68,6 +71,9 @@ class SyntheticConfig:
         for p in (self.p_push_moves, self.p_contact, self.p_false):
             if not 0.0 <= p <= 1.0:
                 raise ValueError("probabilities must lie in [0, 1]")
+        if self.cluster_sizes is not None and (
+                sum(self.cluster_sizes) != self.n_objects or min(self.cluster_sizes) < 1):
+            raise ValueError("cluster_sizes must be positive and sum to n_objects")
 
 
 class SyntheticScene:
@@ -85,9 +91,12 @@ class SyntheticScene:
         self.centres = np.zeros((k, 2))
         self.reachable = np.zeros(k, bool)
         self.reachable[:k_in] = True
-        clusters = np.array_split(np.arange(k_in), config.n_clusters)
+        if config.cluster_sizes is not None:
+            clusters = np.split(np.arange(k_in), np.cumsum(config.cluster_sizes)[:-1])
+        else:
+            clusters = np.array_split(np.arange(k_in), config.n_clusters)
         anchors = [np.array([0.55, 0.0])]
-        for c in range(1, config.n_clusters):
+        for c in range(1, len(clusters)):
             anchors.append(np.array([0.55, 0.0]) + 0.35 * np.array([np.cos(c * 2.1), np.sin(c * 2.1)]))
         for members, anchor in zip(clusters, anchors, strict=False):
             self._place_cluster(members, anchor)

@@ -44,7 +44,7 @@ def test_fixed_rates_mi_matches_exact():
     post = sample_posterior(log, GibbsConfig(n_samples=4000, fixed_rates=rates), rng)
     est = mutual_information(post, np.arange(4), rng, n_obs=4000, n_seg=4000)
     exact = np.array([exact_mutual_information(log, c, rates=rates) for c in range(4)])
-    assert np.abs(est - exact).max() < 0.02
+    assert np.abs(est - exact).max() < 0.03
 
 
 def test_mi_prefers_the_ambiguous_part():

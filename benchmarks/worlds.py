@@ -1,0 +1,166 @@
+"""The worlds the experiments push in: the synthetic scenes of `core.segmentation.synthetic`
+or the pybullet robot with the part tracker (`server.episode`), behind one small interface.
+
+A world knows its interaction log so far, which parts can be pushed, and the ground truth
+(evaluation only); it can push a part, apply the scene's operator move (not a push: no step
+is logged), and save and restore its state so that two policies can start from the same one.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+from typing import Any, Protocol
+
+import numpy as np
+
+from core.segmentation.gibbs import GibbsConfig, Posterior, sample_posterior
+from core.segmentation.interaction_log import UNSEEN, InteractionLog
+from core.segmentation.movement import Rates
+from core.segmentation.policy import random_push, rank_pushes
+from core.segmentation.synthetic import SyntheticConfig, SyntheticScene
+
+#: Experiment layouts: synthetic settings and the pybullet scene of the same layout.
+LAYOUTS: dict[str, tuple[dict[str, Any], str]] = {
+    "cluster4": ({"n_objects": 4}, "cluster4"),
+    "cluster3_far2": ({"n_objects": 3, "n_out_of_reach": 2}, "cluster3_far2"),
+    "cluster3_isolated1": ({"n_objects": 4, "cluster_sizes": (3, 1)}, "cluster3_isolated1"),
+}
+
+
+class World(Protocol):
+    def log(self) -> InteractionLog: ...
+    def candidates(self) -> np.ndarray: ...
+    def push(self, part: int) -> None: ...
+    def operator_move(self) -> None: ...
+    def save(self) -> Any: ...
+    def restore(self, state: Any) -> None: ...
+    def close(self) -> None: ...
+
+
+class SyntheticWorld:
+    def __init__(self, layout: str, rng: np.random.Generator, horizon: int = 15) -> None:
+        self.scene = SyntheticScene(SyntheticConfig(horizon=horizon, **LAYOUTS[layout][0]), rng)
+
+    def log(self) -> InteractionLog:
+        return self.scene.log()
+
+    def candidates(self) -> np.ndarray:
+        return self.scene.candidates()
+
+    def push(self, part: int) -> None:
+        self.scene.push(part)
+
+    def operator_move(self) -> None:
+        self.scene.operator_move()
+
+    def save(self) -> Any:
+        return copy.deepcopy(self.scene)
+
+    def restore(self, state: Any) -> None:
+        self.scene = copy.deepcopy(state)
+
+    def close(self) -> None:
+        pass
+
+
+class SimWorld:
+    """The pybullet robot through the server's segmentation episode (in this process)."""
+
+    def __init__(self, layout: str, seed: int) -> None:
+        from server.episode import SimEpisode
+
+        self.episode = SimEpisode(scene=LAYOUTS[layout][1], seed=seed)
+        first = self.episode.reset()
+        self._log = InteractionLog(first["n_parts"], np.zeros(0, np.int64),
+                                   np.zeros((0, first["n_parts"]), np.int8),
+                                   positions=np.asarray(first["positions"]))
+
+    def _grow(self, result: dict[str, Any], born: int) -> None:
+        """Parts the episode found in this observation enter the log, born at `born`."""
+        n_old, n_new = self._log.n_parts, int(result["n_parts"])
+        if n_new == n_old:
+            return
+        pos = np.asarray(result["positions"], float)
+        log = self._log
+        self._log = replace(
+            log, n_parts=n_new,
+            observed=np.concatenate([log.observed, np.full((log.n_steps, n_new - n_old), UNSEEN,
+                                                           np.int8)], axis=1),
+            positions=np.concatenate([log.positions, pos[n_old:n_new]]),
+            born=np.concatenate([log.born, np.full(n_new - n_old, born)]),
+            ground_truth=None)
+
+    def log(self) -> InteractionLog:
+        truth = self.episode.ground_truth()
+        return self._log.with_ground_truth(truth[: self._log.n_parts])
+
+    def candidates(self) -> np.ndarray:
+        return np.flatnonzero(self.episode.parts()["reachable"][: self._log.n_parts])
+
+    def push(self, part: int) -> None:
+        result = self.episode.push(int(part))
+        n_old = self._log.n_parts
+        self._grow(result, self._log.n_steps + 1)
+        row = np.asarray(result["observed"][: self._log.n_parts], np.int8)
+        row[n_old:] = UNSEEN  # revealed by this push: they exist once it is done
+        self._log = self._log.append(int(part), row)
+
+    def operator_move(self) -> None:
+        # cluster3_far2 scripts one move per far object
+        for _ in range(2):
+            self._grow(self.episode.rescan(), self._log.n_steps)
+
+    def save(self) -> Any:
+        return (self.episode.save_scene(), self._log)
+
+    def restore(self, state: Any) -> None:
+        self.episode.restore_scene(state[0])
+        self._log = state[1]
+
+    def close(self) -> None:
+        self.episode.close()
+
+
+def make_world(kind: str, layout: str, seed_seq: np.random.SeedSequence, horizon: int = 15
+               ) -> SyntheticWorld | SimWorld:
+    if kind == "synthetic":
+        return SyntheticWorld(layout, np.random.default_rng(seed_seq), horizon)
+    if kind == "sim":
+        return SimWorld(layout, int(seed_seq.generate_state(1)[0]))
+    raise ValueError(f"unknown world {kind!r}: use synthetic or sim")
+
+
+def calibrate_rates(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.SeedSequence,
+                    progress: Any = None) -> Rates:
+    """MAP rates from earlier data (Sec. IV-C): `n_scenes` cluster4 scenes with random pushes,
+    each sample's rates canonicalised (the m <-> 1 - m symmetry), averaged over scenes."""
+    found = []
+    for ss in seed_seq.spawn(n_scenes):
+        world_ss, rng_ss = ss.spawn(2)
+        rng = np.random.default_rng(rng_ss)
+        world = make_world(kind, "cluster4", world_ss, pushes)
+        try:
+            for _ in range(pushes):
+                world.push(random_push(world.candidates(), rng))
+            post = sample_posterior(world.log(), GibbsConfig(n_samples=400), rng)
+            found.append(post.map_rates().as_array())
+        finally:
+            world.close()
+        if progress is not None:
+            progress.update(1)
+    return Rates(*map(float, np.mean(found, axis=0)))
+
+
+def choose(policy: str, world: World, post: Posterior | None, rng: np.random.Generator
+           ) -> tuple[int, float]:
+    """The part the policy pushes, and its expected information gain (NaN for random)."""
+    cand = world.candidates()
+    if policy == "random":
+        return random_push(cand, rng), float("nan")
+    if policy == "mi":
+        if post is None:
+            raise ValueError("the mutual-information policy needs the posterior")
+        best = rank_pushes(post, cand, rng)[0]
+        return best.part, best.gain
+    raise ValueError(f"unknown policy {policy!r}")
