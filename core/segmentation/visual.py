@@ -26,6 +26,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from core.segmentation.gibbs import VisualPrior
+from core.segmentation.interaction_log import InteractionLog
 
 
 @dataclass(frozen=True)
@@ -130,3 +131,20 @@ def builtin_prior(n_scenes: int = 20, seed: int = 0) -> VisualPrior:
         scene = SyntheticScene(SyntheticConfig(), np.random.default_rng(ss))
         scenes.append((centred_xy(scene.first_seen), scene.ground_truth))
     return learn_prior(scenes)
+
+
+def learn_prior_from_logs(logs: Sequence[InteractionLog]) -> tuple[VisualPrior, int]:
+    """Learn sigma, v from the labelled parts of interaction logs (e.g. the operators' ground
+    truth of earlier sessions). Logs without positions or with fewer than two labelled parts
+    are left out. Returns the prior and the number of scenes used; ValueError if none."""
+    scenes = []
+    for log in logs:
+        if log.positions is None or log.ground_truth is None:
+            continue
+        labelled = np.array([g is not None for g in log.ground_truth])
+        if labelled.sum() < 2:
+            continue
+        scenes.append((centred_xy(log.positions, labelled), list(log.ground_truth)))
+    if not scenes:
+        raise ValueError("no labelled scene with part positions to learn the visual prior from")
+    return learn_prior(scenes), len(scenes)

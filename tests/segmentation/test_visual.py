@@ -67,3 +67,20 @@ def test_builtin_prior_is_deterministic_and_saved_priors_round_trip(tmp_path):
         assert "positive" in str(exc)
     else:
         raise AssertionError("a negative sigma was accepted")
+
+
+def test_learning_from_labelled_logs_skips_unusable_ones():
+    from core.segmentation.interaction_log import InteractionLog
+    from core.segmentation.synthetic import SyntheticConfig, SyntheticScene
+    from core.segmentation.visual import learn_prior_from_logs
+
+    logs = [SyntheticScene(SyntheticConfig(), np.random.default_rng(s)).log() for s in range(5)]
+    bare = InteractionLog(3, np.zeros(0, np.int64), np.zeros((0, 3), np.int8))
+    prior, used = learn_prior_from_logs(logs + [bare])
+    assert used == 5 and prior.sigma < prior.v
+    try:
+        learn_prior_from_logs([bare])
+    except ValueError as exc:
+        assert "no labelled scene" in str(exc)
+    else:
+        raise AssertionError("learning from nothing succeeded")
