@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import concurrent.futures
 import json
+import multiprocessing as mp
 import os
 import platform
 import signal
@@ -46,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--readers", type=int, default=20, help="concurrent state readers")
     parser.add_argument("--rate", type=float, default=10.0,
                         help="reads per second per reader (0: back to back, a throughput test)")
+    parser.add_argument("--reader-procs", type=int, default=2, help="processes the readers run in")
     parser.add_argument("--samples", type=int, default=200, help="posterior samples per belief")
     parser.add_argument("--cycle", type=float, default=0.05, help="3-D view sample cycling, s")
     parser.add_argument("--robot", default="server.synthetic_episode:dense_episode")
@@ -125,23 +128,6 @@ async def _measure(base: str, viser_port: int, sid: str, args: argparse.Namespac
                         points["n"] = n
                         updates.append(time.perf_counter())
 
-    latencies: list[float] = []
-
-    async def reader() -> None:
-        period = 1.0 / args.rate if args.rate > 0 else 0.0
-        async with httpx.AsyncClient(base_url=base, timeout=30) as c:
-            # readers start spread over one period, as pages opened at different times
-            next_t = time.perf_counter() + period * np.random.default_rng().random()
-            while not stop.is_set():
-                if period:
-                    await asyncio.sleep(max(0.0, next_t - time.perf_counter()))
-                    next_t += period
-                t0 = time.perf_counter()
-                r = await c.get(f"/api/sessions/{sid}")
-                latencies.append(time.perf_counter() - t0)
-                if r.status_code != 200:
-                    raise RuntimeError(f"state read failed: {r.status_code} {r.text}")
-
     page = asyncio.create_task(operator_page())
     view = asyncio.create_task(view_client())
     # the session starts stepping once the page is connected; wait for the first step
@@ -150,20 +136,35 @@ async def _measure(base: str, viser_port: int, sid: str, args: argparse.Namespac
         await asyncio.sleep(0.1)
     if args.mode == "auto" and not steps:
         raise RuntimeError("the session did not start stepping within 120 s")
-    t0 = time.perf_counter()
     n_steps0, n_updates0 = len(steps), len(updates)
-    readers = [asyncio.create_task(reader()) for _ in range(args.readers)]
-    with tqdm(total=int(args.seconds), desc="measuring", unit="s", file=sys.stderr) as bar:
-        for _ in range(int(args.seconds)):
-            await asyncio.sleep(1.0)
-            bar.update(1)
-            bar.set_postfix(requests=len(latencies), steps=len(steps) - n_steps0)
+    # the readers run in their own processes (a Python client serving 20 connections would
+    # itself be the bottleneck), all starting at one wall-clock time
+    procs = max(1, min(args.reader_procs, args.readers))
+    share = [args.readers // procs + (i < args.readers % procs) for i in range(procs)]
+    start_at = time.time() + 3.0
+    loop = asyncio.get_running_loop()
+    with concurrent.futures.ProcessPoolExecutor(procs, mp_context=mp.get_context("spawn")) as pool:
+        jobs = [
+            loop.run_in_executor(pool, _reader_process, base, sid, n, args.rate, start_at, args.seconds)
+            for n in share
+        ]
+        await asyncio.sleep(max(0.0, start_at - time.time()))
+        t0 = time.perf_counter()
+        with tqdm(total=int(args.seconds), desc="measuring", unit="s", file=sys.stderr) as bar:
+            for _ in range(int(args.seconds)):
+                await asyncio.sleep(1.0)
+                bar.update(1)
+                bar.set_postfix(steps=len(steps) - n_steps0)
+        t1 = time.perf_counter()
+        latencies = [x for job in await asyncio.gather(*jobs) for x in job]
+    async with httpx.AsyncClient(base_url=base, timeout=30) as c:
+        lag = (await c.get("/api/health")).json()["loop_lag"]
     stop.set()
-    t1 = time.perf_counter()
-    await asyncio.gather(*readers, page, view, return_exceptions=False)
+    await asyncio.gather(page, view)
     window = [u for u in updates if t0 <= u <= t1]
     return {
         "latencies_s": latencies,
+        "loop_lag": lag,
         "elapsed_s": t1 - t0,
         "steps": len([s for s in steps if t0 <= s <= t1]),
         "updates_t": [u - t0 for u in window],
@@ -171,6 +172,38 @@ async def _measure(base: str, viser_port: int, sid: str, args: argparse.Namespac
         "warmup_steps": n_steps0,
         "warmup_updates": n_updates0,
     }
+
+
+def _reader_process(base: str, sid: str, n: int, rate: float, start_at: float, seconds: float) -> list[float]:
+    """n readers of the session's state in this process, `rate` reads/s each (0: back to
+    back) from wall-clock `start_at` for `seconds`; returns every latency in seconds."""
+    import httpx
+
+    async def main() -> list[float]:
+        out: list[float] = []
+        await asyncio.sleep(max(0.0, start_at - time.time()))
+        end = time.perf_counter() + seconds
+        period = 1.0 / rate if rate > 0 else 0.0
+        rng = np.random.default_rng()
+
+        async def reader() -> None:
+            async with httpx.AsyncClient(base_url=base, timeout=30) as c:
+                # readers start spread over one period, as pages opened at different times
+                next_t = time.perf_counter() + period * rng.random()
+                while time.perf_counter() < end:
+                    if period:
+                        await asyncio.sleep(max(0.0, next_t - time.perf_counter()))
+                        next_t += period
+                    t0 = time.perf_counter()
+                    r = await c.get(f"/api/sessions/{sid}")
+                    out.append(time.perf_counter() - t0)
+                    if r.status_code != 200:
+                        raise RuntimeError(f"state read failed: {r.status_code} {r.text}")
+
+        await asyncio.gather(*(reader() for _ in range(n)))
+        return out
+
+    return asyncio.run(main())
 
 
 def _start_server(db: Path, port: int, viser_port: int, args: argparse.Namespace) -> subprocess.Popen:
@@ -281,12 +314,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "stream_updates_per_s": round(len(upd_t) / el, 2),
         "stream_points": raw["points"],
         "stream_mbytes_per_s": round(len(upd_t) * raw["points"] * 3 / el / 1e6, 2),
+        "loop_lag_p50_ms": raw["loop_lag"]["p50_ms"],
+        "loop_lag_p99_ms": raw["loop_lag"]["p99_ms"],
+        "loop_lag_max_ms": raw["loop_lag"]["max_ms"],
         "p99_target_met": bool(np.percentile(lat_ms, 99) <= 50.0),
         "stream_target_met": bool(len(upd_t) / el >= 10.0),
     }
     (out / "raw.json").write_text(json.dumps({"latencies_ms": lat_ms.round(3).tolist(), "updates_t": upd_t.round(4).tolist(), **{k: v for k, v in raw.items() if k not in ("latencies_s", "updates_t")}}))
     plots = _plots(out, lat_ms, upd_t)
-    config = {"seconds": args.seconds, "readers": args.readers, "rate_per_reader": args.rate, "samples": args.samples,
+    config = {"seconds": args.seconds, "readers": args.readers, "rate_per_reader": args.rate,
+              "reader_procs": args.reader_procs, "samples": args.samples,
               "cycle_s": args.cycle, "mode": args.mode, "robot": args.robot, "seed": args.seed}
     return {
         "experiment": "server",
@@ -301,6 +338,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "settings": config,
             "python": platform.python_version(),
             "cpus": os.cpu_count(),
+            # the machine is shared: its load says how far the latencies are this code's
+            "load_average_1min_after": round(os.getloadavg()[0], 2),
             "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         },
     }

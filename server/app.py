@@ -6,10 +6,14 @@ The lifespan handler opens the store, brings back the stored sessions, starts th
 
 from __future__ import annotations
 
+import asyncio
+import collections
 import logging
+import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
+import numpy as np
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -25,6 +29,32 @@ from server.version import code_version
 log = logging.getLogger("nudge.app")
 #: request bodies above this are refused (413) before they are parsed
 MAX_BODY_BYTES = 32 * 1024 * 1024
+
+
+class LoopLag:
+    """How late the event loop wakes a task that sleeps `period_s`: the time it was busy
+    with something else (a stall here delays every request and the live stream)."""
+
+    def __init__(self, period_s: float = 0.01, keep: int = 3000) -> None:
+        self.period_s = period_s
+        self.samples: collections.deque[float] = collections.deque(maxlen=keep)
+
+    async def run(self) -> None:
+        while True:
+            t0 = time.perf_counter()
+            await asyncio.sleep(self.period_s)
+            self.samples.append(max(0.0, time.perf_counter() - t0 - self.period_s))
+
+    def summary(self) -> dict[str, float | int]:
+        a = np.asarray(self.samples) * 1e3
+        if a.size == 0:
+            return {"samples": 0, "p50_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0}
+        return {
+            "samples": int(a.size),
+            "p50_ms": round(float(np.percentile(a, 50)), 3),
+            "p99_ms": round(float(np.percentile(a, 99)), 3),
+            "max_ms": round(float(a.max()), 3),
+        }
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -46,9 +76,12 @@ def create_app(settings: Settings) -> FastAPI:
             viewer.start()
             app.state.viewer = viewer
         await manager.restore()
+        app.state.lag = LoopLag()
+        probe = asyncio.create_task(app.state.lag.run())
         try:
             yield
         finally:
+            probe.cancel()
             await manager.close()
             if app.state.viewer is not None:
                 app.state.viewer.stop()

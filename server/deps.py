@@ -13,14 +13,15 @@ from server.sessions import Session, SessionManager
 _bearer = HTTPBearer(auto_error=False, description="the operator token (NUDGE_OPERATOR_TOKEN)")
 
 
-def get_manager(request: Request) -> SessionManager:
+async def get_manager(request: Request) -> SessionManager:
+    # async: FastAPI runs plain `def` dependencies in a thread pool, a hand-off per request
     return request.app.state.manager
 
 
 ManagerDep = Annotated[SessionManager, Depends(get_manager)]
 
 
-def get_session(
+async def get_session(
     manager: ManagerDep,
     session_id: Annotated[str, Path(min_length=1, max_length=64, description="session id")],
 ) -> Session:
@@ -33,7 +34,7 @@ def get_session(
 SessionDep = Annotated[Session, Depends(get_session)]
 
 
-def require_operator(
+async def require_operator(
     request: Request,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:

@@ -195,6 +195,19 @@ class ConfigOut(_Out):
     max_live_sessions: int
 
 
+class LoopLagOut(_Out):
+    samples: int
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+
+
+class HealthOut(_Out):
+    ok: bool
+    sessions: int
+    loop_lag: LoopLagOut = Field(description="lateness of a 10 ms timer on the server's event loop")
+
+
 def finite_or_none(x: Any) -> float | None:
     """A float for JSON, None where a computation produced NaN or infinity."""
     try:

@@ -25,6 +25,7 @@ Episode protocol (what the robot process is asked; see server.synthetic_episode)
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import logging
 import secrets
@@ -828,11 +829,30 @@ class SessionManager:
         self.listeners: list[Callable[[Session, dict[str, Any]], None]] = []
         self._background: set[asyncio.Task[Any]] = set()
         self._compute_lock = asyncio.Lock()
+        self._pool: Any = None
 
     async def compute(self, fn: Callable[..., Any], *args: Any) -> Any:
-        """Run blocking inference in a worker thread, one job at a time (two cores shared)."""
+        """Run blocking inference off the event loop, one job at a time (two cores shared).
+
+        settings.compute "process" (the default): in a worker process, so that not even the
+        sampler's Python glue (packing the log, pair probabilities, MI set-up) takes the GIL
+        from uvicorn's loop; arguments and results are small (a log; (N, N) arrays).
+        "thread": in a worker thread (the compiled loops are nogil); cheaper to start, used
+        by tests."""
         async with self._compute_lock:
-            return await asyncio.to_thread(fn, *args)
+            if self.settings.compute == "thread":
+                return await asyncio.to_thread(fn, *args)
+            if self._pool is None:
+                import multiprocessing as mp
+
+                self._pool = concurrent.futures.ProcessPoolExecutor(
+                    max_workers=1, mp_context=mp.get_context("spawn")
+                )
+            try:
+                return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
+            except concurrent.futures.process.BrokenProcessPool:
+                self._pool = None  # the worker died (killed, out of memory): a new one next time
+                raise RuntimeError("the inference worker died; it is restarted") from None
 
     def spawn(self, coro: Any) -> None:
         task = asyncio.ensure_future(coro)
@@ -1007,3 +1027,6 @@ class SessionManager:
         for task in list(self._background):
             task.cancel()
         await self.robot.close()
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None

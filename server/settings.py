@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import secrets
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -46,6 +46,9 @@ class Settings(BaseSettings):
     alternatives: int = Field(5, ge=1, le=50)
     #: start the viser 3-D view (off in some tests).
     viewer: bool = True
+    #: where the sampler and mutual information run: a worker "process" (the GIL stays
+    #: with the server) or a "thread" (nogil compiled loops; cheaper to start)
+    compute: Literal["process", "thread"] = "process"
     #: seconds between the 3-D view's posterior samples when it cycles through them
     viewer_cycle_s: float = Field(0.8, ge=0.02, le=60.0, allow_inf_nan=False)
     #: seconds a robot act may take before it is aborted and the stop latched.

@@ -230,7 +230,8 @@ class Viewer:
             return
         if self.focused is None:
             self.focused = session.id  # the first session that does something is shown
-        if session.id == self.focused and event.get("type") in ("session", "step", "belief", "proposal", "labels"):
+        # state changes ("session": thinking, acting, ...) do not change the scene: no redraw
+        if session.id == self.focused and event.get("type") in ("step", "belief", "proposal", "labels"):
             self._take(session)
 
     def _take(self, session: Any) -> None:

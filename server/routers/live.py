@@ -11,7 +11,7 @@ from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse
 
 from server.deps import ManagerDep
-from server.schemas import ConfigOut, SessionOut, ViewFocus
+from server.schemas import ConfigOut, HealthOut, SessionOut, ViewFocus
 from server.sessions import Refused
 from server.version import code_version
 
@@ -39,6 +39,16 @@ async def config(request: Request, manager: ManagerDep) -> dict:
         "robot": settings.robot,
         "kinds": manager.kinds(),
         "max_live_sessions": settings.max_live_sessions,
+    }
+
+
+@router.get("/api/health", response_model=HealthOut)
+async def health(request: Request, manager: ManagerDep) -> dict:
+    """Liveness and the event loop's lag over the last ~30 s (how late a 10 ms timer fired)."""
+    return {
+        "ok": True,
+        "sessions": len(manager.sessions),
+        "loop_lag": request.app.state.lag.summary(),
     }
 
 

@@ -23,6 +23,7 @@ def make_settings(db: Path, **kw: Any) -> Settings:
         "operator_token": TOKEN,
         "viewer": False,
         "samples": 40,
+        "compute": "thread",
     }
     base.update(kw)
     return Settings(**base)

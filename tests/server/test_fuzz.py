@@ -17,7 +17,7 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 _DB = Path(tempfile.mkdtemp(prefix="nudge-fuzz-")) / "fuzz.sqlite3"
 app = create_app(
-    Settings(db=_DB, robot="synthetic", operator_token=TOKEN, viewer=False, samples=20, max_live_sessions=1000)
+    Settings(db=_DB, robot="synthetic", operator_token=TOKEN, viewer=False, samples=20, compute="thread", max_live_sessions=1000)
 )
 schema = schemathesis.openapi.from_asgi("/openapi.json", app)
 _known: dict[str, str] = {}

@@ -386,3 +386,20 @@ def test_config_and_page(client: TestClient) -> None:
     assert cfg["robot"] == "synthetic" and "segmentation" in cfg["kinds"]
     assert cfg["viser_url"] is None  # the 3-D view is off in these tests
     assert client.get("/openapi.json").status_code == 200
+
+
+def test_health_reports_loop_lag(client: TestClient) -> None:
+    h = client.get("/api/health").json()
+    assert h["ok"] is True and h["sessions"] == 0
+    assert set(h["loop_lag"]) == {"samples", "p50_ms", "p99_ms", "max_ms"}
+
+
+def test_same_seed_same_proposal_in_a_worker_process(make_client, tmp_path) -> None:
+    """The sampler in a worker process (the service's default) and in a thread agree exactly."""
+    ranked = []
+    for compute in ("thread", "process"):
+        c = make_client(compute=compute, db=tmp_path / f"{compute}.sqlite3")
+        sid = c.post("/api/sessions", json={"seed": 11}, headers=AUTH).json()["id"]
+        p = _proposal(c, sid)
+        ranked.append([(p["target"]["part"], p["target"]["gain"])] + [(a["part"], a["gain"]) for a in p["alternatives"]])
+    assert ranked[0] == ranked[1]
