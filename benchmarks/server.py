@@ -99,7 +99,7 @@ async def _measure(base: str, viser_port: int, sid: str, args: argparse.Namespac
     points = {"n": 0}
 
     async def operator_page() -> None:
-        async with websockets.connect(f"{ws_base}/api/sessions/{sid}/events", max_size=None) as ws:
+        async with websockets.connect(f"{ws_base}/api/sessions/{sid}/events?token={TOKEN}", max_size=None) as ws:
             while not stop.is_set():
                 try:
                     msg = json.loads(await asyncio.wait_for(ws.recv(), 0.5))

@@ -99,7 +99,9 @@ function watch(sessionId) {
   Object.assign(state, { sessionId, session: null, proposal: null, selected: null, labels: {}, parts: [], steps: [] });
   renderSteps();
   const proto = location.protocol === "https:" ? "wss" : "ws";
-  const ws = new WebSocket(`${proto}://${location.host}/api/sessions/${sessionId}/events`);
+  // with the token this page counts as an operator page (auto mode acts only while one is)
+  const q = token() ? `?token=${encodeURIComponent(token())}` : "";
+  const ws = new WebSocket(`${proto}://${location.host}/api/sessions/${sessionId}/events${q}`);
   state.ws = ws;
   ws.onmessage = (ev) => onEvent(JSON.parse(ev.data));
   ws.onclose = () => {

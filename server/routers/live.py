@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import secrets
 from pathlib import Path
 from typing import Any
 
@@ -76,18 +77,28 @@ def snapshot(session: Any) -> list[dict[str, Any]]:
 
 
 @router.websocket("/api/sessions/{session_id}/events")
-async def events(websocket: WebSocket, session_id: str) -> None:
-    """The session's updates as JSON messages {"type": ...}; a connected page counts as an
-    operator page (auto mode acts only while one is)."""
+async def events(websocket: WebSocket, session_id: str, token: str | None = None) -> None:
+    """The session's updates as JSON messages {"type": ...}. Anyone may watch; a page that
+    gives the operator token (`?token=`: browsers cannot set headers on a WebSocket) counts
+    as an operator page, and auto mode acts only while one is connected. A wrong token is
+    refused (close code 4403)."""
     manager = websocket.app.state.manager
     session = manager.sessions.get(session_id)
     if session is None:
         await websocket.close(code=4404, reason=f"no session {session_id}")
         return
+    operator = False
+    if token:
+        expected = websocket.app.state.settings.operator_token
+        if not secrets.compare_digest(token.encode(), expected.encode()):
+            await websocket.close(code=4403, reason="wrong operator token")
+            return
+        operator = True
     await websocket.accept()
     queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=256)
     session.subscribers.add(queue)
-    session.page_connected()
+    if operator:
+        session.page_connected()
 
     async def drain_incoming() -> None:
         # The page sends nothing we act on; reading is how a disconnect is noticed.
@@ -112,4 +123,5 @@ async def events(websocket: WebSocket, session_id: str) -> None:
         with contextlib.suppress(BaseException):
             await reader
         session.subscribers.discard(queue)
-        session.page_gone()
+        if operator:
+            session.page_gone()

@@ -7,6 +7,7 @@ import math
 from concurrent.futures import ThreadPoolExecutor
 
 from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
 
 from server.synthetic_episode import SyntheticEpisode
 
@@ -194,7 +195,18 @@ def test_auto_mode_acts_only_while_a_page_is_connected(client: TestClient, sessi
     sid = session_id
     _proposal(client, sid)
     client.put(f"/api/sessions/{sid}/mode", json={"mode": "auto"}, headers=AUTH)
+    # a watcher without the token is not an operator: nothing moves
     with client.websocket_connect(f"/api/sessions/{sid}/events") as ws:
+        assert ws.receive_json()["type"] == "session"
+        assert client.get(f"/api/sessions/{sid}").json()["operator_pages"] == 0
+    assert client.get(f"/api/sessions/{sid}").json()["n_steps"] == 0
+    try:
+        with client.websocket_connect(f"/api/sessions/{sid}/events?token=wrong-token") as ws:
+            ws.receive_json()
+        raise AssertionError("a wrong token was accepted")
+    except WebSocketDisconnect as exc:
+        assert exc.code == 4403
+    with client.websocket_connect(f"/api/sessions/{sid}/events?token=test-operator-token") as ws:
         steps = 0
         for _ in range(400):
             msg = ws.receive_json()
