@@ -71,7 +71,7 @@ class InHandConfig:
     fov_deg: float = 24.0
     eye_m: tuple[float, float, float] = (0.42, 0.0, 0.0)
     hold_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.04)
-    joint_limits_deg: tuple[tuple[float, float], ...] = ((120.0, 290.0), (-12.0, 102.0), (-20.0, 20.0))
+    joint_limits_deg: tuple[tuple[float, float], ...] = ((120.0, 290.0), (-12.0, 102.0), (-4.0, 4.0))
     backdrop_rgb: tuple[tuple[float, float, float], tuple[float, float, float]] = (
         (0.22, 0.27, 0.36), (0.30, 0.24, 0.33))
     pixel_noise: float = 2.0
@@ -342,7 +342,7 @@ def set_fingerprint(specs: list[ObjectSpec], robot_config: InHandConfig,
 
 
 #: bump when teaching changes in a way the fingerprint cannot see
-LIBRARY_VERSION = 1
+LIBRARY_VERSION = 3
 
 
 def learned_library(set_name: str, specs: list[ObjectSpec], cache_dir: str | Path, seed: int = 0,

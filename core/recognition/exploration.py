@@ -14,7 +14,8 @@ Departures from the printed text (the evident intent is implemented):
 - Eq. (8) gives values below 0 for views farther than fov from every visited one; they are
   clipped to 0 ("a completely unknown view"), as the text says.
 - The text marks a keyframe when the feature distance "drops below" a threshold; a keyframe
-  is meant to capture visual change, so here it is kept when the distance *exceeds* it.
+  is meant to capture visual change, so here it is kept when the distance *exceeds* it. A
+  frame far (in angle) from every keyframe is kept as well (see `keyframe_gap_deg`).
 """
 
 from __future__ import annotations
@@ -92,6 +93,10 @@ class ExplorationConfig:
     view. step_deg: the largest viewpoint change between two frames. candidates: (n_el, n_az)
     raster of targets over the region. max_frames: frames to look at in all. keyframe_threshold:
     Lab/Fourier feature distance from the last keyframe that makes a new keyframe.
+    keyframe_gap_deg: a frame farther than this from every keyframe is kept too (not in the
+    paper: where an object looks alike over a wide range, e.g. the side of a plain cup turned
+    about its axis, visual change alone leaves the range without keyframes, and the
+    view-estimate map there would be interpolated from views that look different).
     coverage: stop once every candidate has tau >= coverage.
     """
 
@@ -100,7 +105,8 @@ class ExplorationConfig:
     step_deg: float = 4.0
     candidates: tuple[int, int] = (10, 14)
     max_frames: int = 320
-    keyframe_threshold: float = 1.5
+    keyframe_threshold: float = 0.5
+    keyframe_gap_deg: float = 8.0
     coverage: float = 0.6
     region: ViewRegion = field(default_factory=lambda: PAPER_REGION)
 
@@ -157,7 +163,8 @@ def explore(rng: np.random.Generator, look: LookFn, start_deg: np.ndarray,
             frames += 1
             visited.append(measured)
             kf = keyframe_feature(img[_inner(img.shape, background)])
-            if np.linalg.norm(kf - last_key) > config.keyframe_threshold:
+            gap = float(np.min(angle_between(np.asarray(kf_vp), measured)))
+            if np.linalg.norm(kf - last_key) > config.keyframe_threshold or gap > config.keyframe_gap_deg:
                 last_key = kf
                 kf_vp.append(measured)
                 kf_feat.append(view_features(*remove_background(img, rng, background), features))

@@ -24,14 +24,17 @@ class FeatureConfig:
     phog_levels: pyramid levels (2 = the whole box and its 2 x 2 cells, 5 cells);
     phog_bins: orientation bins over [0, 180) degrees (unsigned gradients);
     ab_bins: bins per axis of the a*b* histogram over [-ab_range, ab_range];
-    phog_weight, ab_weight: scale of each block in the joint vector (distance weights).
+    phog_weight, ab_weight: scale of each block in the joint vector (distance weights). The
+        paper does not give them; PHOG is weighted 0.5 because from view to view its
+        Hellinger distance varies about twice as much as the colour histogram's (measured on
+        held-out views of the simulated cups), and it carries no mark.
     """
 
     phog_levels: int = 2
     phog_bins: int = 20
     ab_bins: int = 15
     ab_range: float = 100.0
-    phog_weight: float = 1.0
+    phog_weight: float = 0.5
     ab_weight: float = 1.0
 
     @property

@@ -23,7 +23,9 @@ Where this departs from the printed paper, and why:
   have zero weight is revived at that level), so undoing a lock-in never needs more than that
   much contrary evidence.
 - Particles outside the learned region get a fixed low likelihood (the distance
-  `outside_sigmas * sigma`), not removal (Sec. V-A).
+  `outside_sigmas * sigma`), not removal (Sec. V-A). The same level caps the cost of any one
+  view (a robust likelihood; the paper has none): the maps are interpolated from keyframes,
+  and a badly learned cell must not rule out the true object for good.
 """
 
 from __future__ import annotations
@@ -121,15 +123,20 @@ def log_likelihood(z: np.ndarray, objects: np.ndarray, viewpoints: np.ndarray, m
                    config: FilterConfig) -> tuple[np.ndarray, np.ndarray]:
     """log p(z | x_i) for every particle (N,), and the inside-learned-region flags (N,).
 
-    The corrected Eq. (12): -||z - V_est[x_phi]_{x_o}||^2 / (2 sigma^2); outside the learned
-    region the distance is `outside_sigmas * sigma`.
+    The corrected Eq. (12): -min(||z - V_est[x_phi]_{x_o}||, outside_sigmas sigma)^2 / (2 sigma^2);
+    outside the learned region the distance is `outside_sigmas * sigma` (so that is also the
+    most one view can cost a hypothesis: a robust likelihood, not in the paper).
     """
     z = np.asarray(z, dtype=np.float32)
     if z.shape != (maps.dim,):
         raise ValueError(f"observation has shape {z.shape}, the maps expect ({maps.dim},)")
     expected, inside = maps.lookup(objects, viewpoints)
     d2 = np.sum((expected - z) ** 2, axis=1, dtype=np.float64)
-    d2 = np.where(inside, d2, (config.outside_sigmas * config.sigma) ** 2)
+    out2 = (config.outside_sigmas * config.sigma) ** 2
+    # Robust: one view never costs a hypothesis more than being outside the learned region.
+    # The maps are interpolated from keyframes and are poor in places; without the cap a
+    # single badly learned view could rule out the true object for good.
+    d2 = np.where(inside, np.minimum(d2, out2), out2)
     return -0.5 * d2 / config.sigma**2, inside
 
 

@@ -159,7 +159,7 @@ def expected_entropy(state: FilterState, current_deg: np.ndarray, candidates_deg
     d2 = sq[:, obs][:, :, None] + sq[:, None, :] - 2.0 * np.matmul(zo, np.swapaxes(z, 1, 2))
     d2 = np.maximum(d2, 0.0)
     out2 = (filter_config.outside_sigmas * filter_config.sigma) ** 2
-    d2 = np.where(inside[:, None, :], d2, out2)
+    d2 = np.where(inside[:, None, :], np.minimum(d2, out2), out2)  # the filter's robust cap
     loglik = -0.5 * d2 / filter_config.sigma**2 + lw[None, None, :]  # (C, M, n)
     k = pmaps.maps.n_objects
     mx = loglik.max(axis=2, keepdims=True)

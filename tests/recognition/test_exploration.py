@@ -53,7 +53,8 @@ def _look(vp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_explore_covers_the_region_and_keeps_keyframes_at_changes() -> None:
-    cfg = ExplorationConfig(candidates=(4, 6), max_frames=200, keyframe_threshold=2.0)
+    cfg = ExplorationConfig(candidates=(4, 6), max_frames=200, keyframe_threshold=2.0,
+                            keyframe_gap_deg=360.0)
     ex = explore(np.random.default_rng(0), _look, np.array([20.0, 160.0]), cfg, FeatureConfig())
     cands = PAPER_REGION.grid(4, 6)
     assert np.all(seen_score(cands, ex.frame_viewpoints, cfg.fov_deg) >= cfg.coverage)

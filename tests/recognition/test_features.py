@@ -78,7 +78,8 @@ def test_view_features_is_a_sqrt_histogram_pair() -> None:
     f = view_features(img, mask, cfg)
     assert f.shape == (cfg.size,) == (100 + 225,) and f.dtype == np.float32
     # Square roots of two distributions: squared norm = phog_w^2 + ab_w^2.
-    assert float(np.sum(f.astype(float) ** 2)) == pytest.approx(2.0, rel=1e-5)
+    expected = cfg.phog_weight**2 + cfg.ab_weight**2
+    assert float(np.sum(f.astype(float) ** 2)) == pytest.approx(expected, rel=1e-5)
     with pytest.raises(ValueError):
         phog(np.zeros((4, 4)), np.ones((5, 5), bool))
 

@@ -55,7 +55,7 @@ def test_filter_matches_exact_grid_bayes_filter() -> None:
     maps = band_maps(codes)
     sigma = 0.6
     config = pf.FilterConfig(particles_per_object=4000, motion_sigma_deg=0.0, sigma=sigma,
-                             floor=5, log_mass_floor=None, region=REGION)
+                             floor=5, log_mass_floor=None, outside_sigmas=10.0, region=REGION)
     zs = [maps.features[2, 0, c] for c in (18, 20, 23, 22)]
     actions = [np.array([0.0, 20.0]), np.array([0.0, 30.0]), np.array([0.0, -10.0])]
     state, info = pf.init(rng, zs[0], maps, config)

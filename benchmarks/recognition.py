@@ -1,0 +1,349 @@
+"""`nudge bench recognition`: active in-hand recognition (Browatzki et al., Sec. VI, Fig. 7-12).
+
+Every object of the set is taught once (the library is cached under --cache), then for each
+object `--trials` recognition trials per method are run from a random start viewpoint and a
+random grasp turn (both shared by all methods in a trial, so methods are compared on the same
+starts). Methods:
+
+- planned: the variance criterion (Eq. 21-22), the paper's planned trials;
+- entropy: the expected-entropy criterion (Eq. 16-20);
+- random: viewpoints drawn uniformly on the reachable region;
+- planned-paper, random-paper: the same with the paper's resampling (by the current view,
+  weights kept) instead of the standard bootstrap filter;
+- knn1 / knn (k = 3) / knn5: vision-only k-nearest-neighbour matching on the views of the
+  random trials, the views combined as independent evidence (no proprioception).
+
+Curves (index 0 = the first view, before any rotation): "<method>/accuracy" (the most probable
+object is the true one) and "<method>/entropy" (nats); a trial that stopped (H < 0.1) keeps
+its last values. Figures: accuracy at iterations 3, 5, 10, 15, accuracy per object after 10
+iterations, single-view kNN accuracy, iterations used, viewpoint-control error, and timings
+(a filter step, one planning pass over the 9 x 14 raster).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from core.recognition import particle_filter as pf
+from core.recognition.background import remove_background
+from core.recognition.exploration import ExplorationConfig
+from core.recognition.features import view_features
+from core.recognition.planners import PlannerConfig, PlanningMaps, _scores
+from core.recognition.recogniser import Recogniser, RecognitionConfig
+from core.recognition.view_map import ViewMaps
+from robots.inhand import InHandConfig, InHandRobot, learned_library, viewpoint_errors
+from robots.recognition_objects import object_set
+
+METHODS = {
+    "planned": ("variance", "bootstrap"),
+    "entropy": ("entropy", "bootstrap"),
+    "random": ("random", "bootstrap"),
+    "planned-paper": ("variance", "paper"),
+    "random-paper": ("random", "paper"),
+}
+KNN_K = {"knn1": 1, "knn": 3, "knn5": 5}
+
+
+def _default_cache() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "nudge" / "recognition"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--objects", choices=["boxes", "cups"], default="cups", help="object set")
+    parser.add_argument("--trials", type=int, default=10, help="trials per object and method")
+    parser.add_argument("--iterations", type=int, default=15, help="rotations per trial at most")
+    parser.add_argument("--methods", default=",".join(METHODS),
+                        help=f"comma-separated subset of {', '.join(METHODS)}")
+    parser.add_argument("--particles", type=int, default=75, help="particles per object")
+    parser.add_argument("--grasp-jitter", type=float, default=10.0,
+                        help="the object is turned in the hand by up to this many degrees (unknown)")
+    parser.add_argument("--max-frames", type=int, default=320, help="frames per object when teaching")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="bench-out/recognition", help="plots and raw results")
+    parser.add_argument("--cache", default=None, help="learned libraries (default ~/.cache/nudge/recognition)")
+
+
+def _check(args: argparse.Namespace) -> list[str]:
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise ValueError(f"unknown method(s) {', '.join(bad) or '(none)'}; choose from {', '.join(METHODS)}")
+    if args.trials < 1 or args.iterations < 0 or args.particles < 5 or args.max_frames < 2:
+        raise ValueError("need --trials >= 1, --iterations >= 0, --particles >= 5, --max-frames >= 2")
+    if args.grasp_jitter < 0:
+        raise ValueError("--grasp-jitter must be non-negative")
+    return methods
+
+
+def _observe(robot: InHandRobot, target: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    img, vp = robot.look(target)
+    return view_features(*remove_background(img, rng)), vp
+
+
+def _trial(robot: InHandRobot, rec: Recogniser, truth: int, start: np.ndarray,
+           rng: np.random.Generator, iterations: int) -> dict[str, Any]:
+    """One recognition run; returns per-iteration records (padded after a stop)."""
+    z, vp = _observe(robot, start, rng)
+    rec.start(rng, z, vp)
+    views = [z]
+    while not rec.done and rec.iterations < iterations:
+        prop = rec.propose(rng)
+        z, vp = _observe(robot, prop.viewpoint, rng)
+        rec.observe(rng, vp, z)
+        views.append(z)
+    probs = [it.probabilities for it in rec.history]
+    ent = [it.entropy for it in rec.history]
+    used = len(probs) - 1
+    probs += [probs[-1]] * (iterations + 1 - len(probs))
+    ent += [ent[-1]] * (iterations + 1 - len(ent))
+    p = np.asarray(probs)
+    return {
+        "correct": (p.argmax(axis=1) == truth).astype(int).tolist(),
+        "p_true": p[:, truth].tolist(),
+        "entropy": ent,
+        "iterations_used": used,
+        "viewpoints": [it.viewpoint.tolist() for it in rec.history],
+        "views": views,
+    }
+
+
+def _curve(rows: list[list[float]]) -> dict[str, list[float]]:
+    a = np.asarray(rows, float)
+    se = a.std(axis=0, ddof=1) / np.sqrt(len(a)) if len(a) > 1 else np.zeros(a.shape[1])
+    return {"mean": a.mean(axis=0).round(4).tolist(), "se": se.round(4).tolist()}
+
+
+def _timings(maps: ViewMaps, pmaps: PlanningMaps, fcfg: pf.FilterConfig, rng: np.random.Generator) -> dict[str, float]:
+    """Milliseconds: a filter step with 12 objects x 75 particles (maps tiled to 12 objects if
+    the set is smaller), and one pass over the 9 x 14 raster per criterion."""
+    k = maps.n_objects
+    reps = int(np.ceil(12 / k))
+    m12 = ViewMaps(maps.grid, np.concatenate([maps.features] * reps)[:12],
+                   np.concatenate([maps.learned] * reps)[:12])
+    cfg = pf.FilterConfig(particles_per_object=75, sigma=fcfg.sigma)
+    z = m12.features[0, 10, 60]
+    state, _ = pf.init(rng, z, m12, cfg)
+    n = 200
+    t0 = time.perf_counter()
+    for _ in range(n):
+        state, _ = pf.step(rng, state, np.array([1.0, -2.0]), z, m12, cfg)
+    step_ms = (time.perf_counter() - t0) / n * 1e3
+    pm12 = PlanningMaps(m12)
+    state12 = state
+    cells = RecognitionConfig().region.grid(9, 14)
+    current = np.array([45.0, 200.0])
+    out = {"filter_step_ms_12x75": round(step_ms, 3)}
+    for crit, reps_ in (("variance", 20), ("entropy", 5)):
+        pc = PlannerConfig(criterion=crit)  # type: ignore[arg-type]
+        _scores(state12, current, cells, pm12, cfg, pc)
+        t0 = time.perf_counter()
+        for _ in range(reps_):
+            _scores(state12, current, cells, pm12, cfg, pc)
+        out[f"planning_pass_ms_{crit}"] = round((time.perf_counter() - t0) / reps_ * 1e3, 2)
+    del pmaps
+    return out
+
+
+def _plots(out: Path, curves: dict[str, dict[str, list[float]]], per_object: dict[str, dict[str, float]],
+           planned_vps: dict[str, list[list[float]]], names: list[str], set_name: str) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for quantity, fig_no in (("accuracy", "7/9"), ("entropy", "8/10")):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for key, c in curves.items():
+            method, q = key.rsplit("/", 1)
+            if q != quantity or method in ("knn1", "knn5"):
+                continue
+            x = np.arange(len(c["mean"]))
+            m, s = np.asarray(c["mean"]), np.asarray(c["se"])
+            ax.plot(x, m, label=method)
+            ax.fill_between(x, m - s, m + s, alpha=0.2)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(quantity + (" (nats)" if quantity == "entropy" else ""))
+        ax.set_title(f"{set_name}: {quantity} per iteration (cf. Fig. {fig_no})")
+        ax.legend(fontsize=8)
+        p = out / f"{quantity}.png"
+        fig.tight_layout()
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(str(p))
+    fig, ax = plt.subplots(figsize=(max(6, len(names) * 0.7), 4))
+    methods = list(per_object)
+    w = 0.8 / max(1, len(methods))
+    for i, m in enumerate(methods):
+        ax.bar(np.arange(len(names)) + i * w, [per_object[m][n] for n in names], w, label=m)
+    ax.set_xticks(np.arange(len(names)) + 0.4 - w / 2)
+    ax.set_xticklabels(names, rotation=45, ha="right", fontsize=7)
+    ax.set_ylabel("accuracy after 10 iterations")
+    ax.set_title(f"{set_name}: per object (cf. Fig. 11)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    p = out / "per_object.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(str(p))
+    if planned_vps:
+        cols = min(4, len(names))
+        rows = int(np.ceil(len(names) / cols))
+        fig, axs = plt.subplots(rows, cols, figsize=(3 * cols, 2.6 * rows), squeeze=False)
+        for ax, n in zip(axs.ravel(), names, strict=False):
+            v = np.asarray(planned_vps.get(n, []), float).reshape(-1, 3)
+            if len(v):
+                ax.scatter(v[:, 1], v[:, 0], s=4 + 3 * v[:, 2], alpha=0.5)
+            ax.set_xlim(140, 270)
+            ax.set_ylim(90, 0)
+            ax.set_title(n, fontsize=8)
+            ax.set_xlabel("azimuth", fontsize=7)
+            ax.set_ylabel("elevation", fontsize=7)
+        for ax in axs.ravel()[len(names):]:
+            ax.axis("off")
+        fig.suptitle("planned viewpoints, dot size = iteration (cf. Fig. 12)", fontsize=9)
+        fig.tight_layout()
+        p = out / "planned_viewpoints.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(str(p))
+    return paths
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    methods = _check(args)
+    t_start = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = Path(args.cache) if args.cache else _default_cache()
+    specs = object_set(args.objects)
+    names = [s.name for s in specs]
+    robot_cfg = InHandConfig()
+    explore_cfg = ExplorationConfig(max_frames=args.max_frames, region=robot_cfg.region)
+
+    bar = tqdm(total=len(specs), desc="teach", file=sys.stderr, leave=False)
+    t_teach = time.perf_counter()
+    lib = learned_library(args.objects, specs, cache, seed=args.seed, robot_config=robot_cfg,
+                          exploration=explore_cfg, progress=lambda name, n: bar.update(1))
+    bar.close()
+    teach_s = time.perf_counter() - t_teach
+    maps = lib.maps()
+    pmaps = PlanningMaps(maps)
+    sigma = lib.calibrated_sigma()
+    knn = lib.knn()
+
+    root = np.random.SeedSequence(args.seed)
+    trial_seqs = root.spawn(len(specs) * args.trials + 1)
+    robot = InHandRobot(robot_cfg, np.random.default_rng(trial_seqs[-1]))
+    results: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
+    knn_rows: dict[str, dict[str, list]] = {k: {"correct": [], "entropy": []} for k in KNN_K}
+    knn_source = "random" if "random" in methods else methods[0]
+    total = len(specs) * args.trials * len(methods)
+    bar = tqdm(total=total, desc=f"trials ({args.objects})", file=sys.stderr)
+    try:
+        for i, spec in enumerate(specs):
+            for j in range(args.trials):
+                s_setup, s_filter, s_noise = trial_seqs[i * args.trials + j].spawn(3)
+                setup_rng = np.random.default_rng(s_setup)
+                start = robot_cfg.region.sample_uniform(setup_rng, 1)[0]
+                grasp = float(setup_rng.uniform(-args.grasp_jitter, args.grasp_jitter))
+                for m in methods:
+                    crit, resampling = METHODS[m]
+                    # The same streams for every method: the same start, grasp and noise.
+                    rng = np.random.default_rng(s_filter)
+                    robot.rng = np.random.default_rng(s_noise)
+                    robot.hold(spec, grasp)
+                    cfg = RecognitionConfig(
+                        filter=pf.FilterConfig(particles_per_object=args.particles, sigma=sigma,
+                                               resampling=resampling, region=robot_cfg.region),
+                        planner=PlannerConfig(criterion=crit, max_levels=3),  # type: ignore[arg-type]
+                        region=robot_cfg.region, max_iterations=args.iterations)
+                    rec = Recogniser(maps, cfg, pmaps)
+                    r = _trial(robot, rec, i, start, rng, args.iterations)
+                    views = r.pop("views")
+                    r.update(object=spec.name, trial=j, grasp_yaw_deg=grasp)
+                    results[m].append(r)
+                    if m == knn_source:
+                        for key, k in KNN_K.items():
+                            # The kNN sees the same views, but never stops early: pad by
+                            # repeating the last view's verdict.
+                            p = knn.sequence_probabilities(np.asarray(views), k)
+                            p = np.concatenate([p, np.repeat(p[-1:], args.iterations + 1 - len(p), axis=0)])
+                            knn_rows[key]["correct"].append((p.argmax(axis=1) == i).astype(int).tolist())
+                            knn_rows[key]["entropy"].append([pf.entropy(x) for x in p])
+                    bar.update(1)
+        vp_err = viewpoint_errors(robot, np.random.default_rng(trial_seqs[-1]), 200)
+        timings = _timings(maps, pmaps, pf.FilterConfig(sigma=sigma), np.random.default_rng(args.seed))
+    finally:
+        bar.close()
+        robot.close()
+
+    curves: dict[str, dict[str, list[float]]] = {}
+    figures: dict[str, Any] = {}
+    per_object: dict[str, dict[str, float]] = {}
+    at10 = min(10, args.iterations)
+    for m, rows in results.items():
+        curves[f"{m}/accuracy"] = _curve([r["correct"] for r in rows])
+        curves[f"{m}/entropy"] = _curve([r["entropy"] for r in rows])
+        curves[f"{m}/p_true"] = _curve([r["p_true"] for r in rows])
+        acc = np.asarray(curves[f"{m}/accuracy"]["mean"])
+        for t in (3, 5, 10, 15):
+            if t <= args.iterations:
+                figures[f"{m}/accuracy_at_{t}"] = float(acc[t])
+        figures[f"{m}/mean_iterations"] = float(np.mean([r["iterations_used"] for r in rows]))
+        per_object[m] = {n: float(np.mean([r["correct"][at10] for r in rows if r["object"] == n])) for n in names}
+        for n in names:
+            figures[f"{m}/accuracy_at_{at10}/{n}"] = per_object[m][n]
+    for key, rows in knn_rows.items():
+        if rows["correct"]:
+            curves[f"{key}/accuracy"] = _curve(rows["correct"])
+            curves[f"{key}/entropy"] = _curve(rows["entropy"])
+            figures[f"{key}/single_view_accuracy"] = float(np.mean([c[0] for c in rows["correct"]]))
+            if args.iterations >= at10:
+                figures[f"{key}/accuracy_at_{at10}"] = float(np.mean([c[at10] for c in rows["correct"]]))
+    if "planned" in results and "random" in results:
+        a_p = np.asarray(curves["planned/accuracy"]["mean"])
+        a_r = np.asarray(curves["random/accuracy"]["mean"])
+        figures["planned_minus_random_min_from_3"] = float(np.min(a_p[3:] - a_r[3:])) if args.iterations >= 3 else None
+    figures.update(timings)
+    figures["viewpoint_error_median_deg"] = round(float(np.median(vp_err)), 3)
+    figures["viewpoint_error_p90_deg"] = round(float(np.quantile(vp_err, 0.9)), 3)
+    figures["keyframes_per_object"] = {n: int(len(o.keyframe_viewpoints)) for n, o in lib.objects.items()}
+    figures["likelihood_sigma"] = round(sigma, 4)
+    figures["teach_seconds"] = round(teach_s, 1)
+
+    planned_vps: dict[str, list[list[float]]] = {}
+    vp_method = "planned" if "planned" in results else None
+    if vp_method:
+        for r in results[vp_method]:
+            planned_vps.setdefault(r["object"], []).extend([[v[0], v[1], t] for t, v in enumerate(r["viewpoints"])])
+    plots = _plots(out, curves, per_object, planned_vps, names, args.objects)
+
+    try:
+        from server.version import code_version
+
+        version = code_version()
+    except Exception:  # provenance is best effort
+        version = "unknown"
+    config = {"objects": args.objects, "trials": args.trials, "iterations": args.iterations,
+              "methods": methods, "particles": args.particles, "grasp_jitter_deg": args.grasp_jitter,
+              "max_frames": args.max_frames, "seed": args.seed, "stop_entropy": 0.1,
+              "planner": {"grid": [9, 14], "n_heaviest": 300, "max_levels": 3, "alpha": 1.0, "beta": 0.1},
+              "renderer": "pybullet TinyRenderer", "image": [robot_cfg.width, robot_cfg.height],
+              "library": str(cache), "knn_views_from": knn_source}
+    summary = {"experiment": "recognition", "config": config, "curves": curves, "figures": figures,
+               "plots": plots, "seconds": round(time.perf_counter() - t_start, 1),
+               "provenance": {"code_version": version, "seed": args.seed, "settings": config}}
+    with open(out / "results.json", "w") as fh:
+        json.dump({"summary": summary, "trials": results}, fh)
+    return summary
