@@ -2,9 +2,10 @@
 
 Each object is a few primitive collision shapes with a textured visual mesh whose UV atlas
 gives every face its own region of the texture (so that no two faces repeat keypoints). The
-textures are drawn from the object's name (deterministic): blobs, bars, rings and letters of
-one hue family at many lightness levels, which gives SIFT corners at several scales while the
-object keeps one dominant colour, like most real household objects.
+textures are drawn from the object's name (deterministic): smoothed noise in lightness and
+saturation at three scales with polygons, strokes and letters on top, all in one hue family,
+which gives distinctive SIFT key points at several scales while the object keeps one dominant
+colour, like most real household objects.
 
 Sizes follow the paper's everyday objects (Sec. IV-A, Fig. 8): the smallest dimension of most
 objects is about the 6 cm part radius. The catalogue holds an articulated object (the jointed
@@ -98,34 +99,52 @@ def spec(name: str) -> ObjectSpec:
 
 
 def texture(obj: ObjectSpec, size: int = 512) -> np.ndarray:
-    """(size, size, 3) uint8 RGB texture of the object, deterministic in its name."""
+    """(size, size, 3) uint8 RGB texture of the object, deterministic in its name.
+
+    Lightness and saturation follow smoothed random noise at three scales (no two places
+    alike, like print on packaging), with shapes and letters on top for corners; the hue
+    stays in the object's family. Repeated identical elements would make SIFT descriptors
+    ambiguous, so every element differs in size, shade and angle."""
     rng = np.random.default_rng(zlib.crc32(obj.name.encode()))
 
+    def noise(cells: int) -> np.ndarray:
+        g = rng.standard_normal((cells, cells)).astype(np.float32)
+        return cv2.resize(g, (size, size), interpolation=cv2.INTER_CUBIC)
+
+    field_v = 0.6 * noise(8) + 0.5 * noise(20) + 0.4 * noise(48)
+    # a steep curve turns the noise into blobs with clear edges, which SIFT finds well
+    field_v = 0.5 + 0.5 * np.tanh(2.5 * field_v / (field_v.std() + 1e-9))
+    field_s = noise(10)
+    field_s = (field_s - field_s.min()) / (np.ptp(field_s) + 1e-9)
+    hue = (obj.hue + 0.012 * noise(8)) % 1.0
+    hsv = np.stack([hue * 180.0, (0.55 + 0.4 * field_s) * 255.0,
+                    (0.18 + 0.77 * field_v) * 255.0], axis=-1)
+    img = cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB)
+
     def colour(light: float) -> tuple[int, int, int]:
-        h = (obj.hue + rng.normal(0, 0.015)) % 1.0
-        s = float(np.clip(rng.uniform(0.55, 0.95), 0, 1))
-        r, g, b = colorsys.hsv_to_rgb(h, s, float(np.clip(light, 0.08, 1.0)))
+        h = (obj.hue + rng.normal(0, 0.012)) % 1.0
+        sat = float(np.clip(rng.uniform(0.55, 0.95), 0, 1))
+        r, g, b = colorsys.hsv_to_rgb(h, sat, float(np.clip(light, 0.15, 1.0)))
         return int(255 * r), int(255 * g), int(255 * b)
 
-    img = np.empty((size, size, 3), np.uint8)
-    img[:] = colour(0.55)
-    n = 220
-    for _ in range(n):
-        c = colour(rng.choice([0.15, 0.35, 0.75, 0.95]))
+    for _ in range(60):
+        c = colour(float(rng.choice([0.18, 0.3, 0.85, 1.0])))
         x, y = (int(v) for v in rng.integers(0, size, 2))
-        s = int(rng.integers(5, 34))
-        k = rng.integers(0, 4)
+        sz = int(rng.integers(10, 48))
+        k = rng.integers(0, 3)
         if k == 0:
-            cv2.circle(img, (x, y), s, c, -1, lineType=cv2.LINE_AA)
+            n = int(rng.integers(3, 7))
+            ang = np.sort(rng.uniform(0, 2 * np.pi, n))
+            rad = sz * rng.uniform(0.4, 1.0, n)
+            pts = np.c_[x + rad * np.cos(ang), y + rad * np.sin(ang)].astype(np.int32)
+            cv2.fillPoly(img, [pts], c, lineType=cv2.LINE_AA)
         elif k == 1:
-            cv2.rectangle(img, (x, y), (x + s, y + int(s * rng.uniform(0.4, 1.6))), c, -1)
-        elif k == 2:
-            cv2.ellipse(img, (x, y), (s, max(2, s // 3)), float(rng.uniform(0, 180)), 0, 360,
-                        c, max(2, s // 6), lineType=cv2.LINE_AA)
+            cv2.line(img, (x, y), (x + int(rng.integers(-60, 60)), y + int(rng.integers(-60, 60))),
+                     c, int(rng.integers(2, 7)), lineType=cv2.LINE_AA)
         else:
             ch = chr(int(rng.integers(65, 91)))
-            cv2.putText(img, ch, (x, y), cv2.FONT_HERSHEY_SIMPLEX, s / 14.0, c,
-                        max(2, s // 8), lineType=cv2.LINE_AA)
+            cv2.putText(img, ch, (x, y), cv2.FONT_HERSHEY_SIMPLEX, sz / 16.0, c,
+                        max(2, sz // 8), lineType=cv2.LINE_AA)
     return img
 
 

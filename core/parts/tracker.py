@@ -58,6 +58,8 @@ class TrackerConfig:
         visible_distance: a part is visible in a cloud that has a point this close to its
             centre.
         search_radius: how far from its last place a part's key points are looked for.
+        carry_lost: carry a part that was not seen along with the found parts of its surface
+            segment (its observation stays "not seen").
         min_part_keypoints: fewest key points for a new part (fewer could never satisfy
             RANSAC's six inliers reliably; such a part would only ever be "not seen").
     """
@@ -79,6 +81,7 @@ class TrackerConfig:
     visible_distance: float = 0.015
     search_radius: float = 0.15
     min_part_keypoints: int = 12
+    carry_lost: bool = True
 
     def __post_init__(self) -> None:
         if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
@@ -151,6 +154,7 @@ class PartTracker:
         self.normals = np.zeros((0, 3))
         self.born = np.zeros(0, np.int64)
         self.last_seen = np.zeros(0, np.int64)  # step count when last confirmed
+        self.part_segment = np.zeros(0, np.int64)  # segment in the last perception, -1 hidden
         self.n_steps = 0
         self.part_keypoints: list[Keypoints] = []
         self.last: Perception | None = None
@@ -179,7 +183,9 @@ class PartTracker:
         or changing the parts (e.g. after restoring a saved state)."""
         cloud, seg, kps, _ = self._perceive(views)
         self._tree = cKDTree(cloud.points) if len(cloud) else None
-        members = [self._members(cloud, seg, c)[0] for c in self.centres]
+        found = [self._members(cloud, seg, c) for c in self.centres]
+        members = [m for m, _ in found]
+        self.part_segment = np.array([s for _, s in found], np.int64).reshape(-1)
         self.last = Perception(cloud, seg, kps, members)
         return self.last
 
@@ -214,6 +220,8 @@ class PartTracker:
         n_match = np.zeros(n_old, np.int64)
         n_inl = np.zeros(n_old, np.int64)
         confirmed = np.zeros(n_old, bool)
+        prev_segment = self.part_segment.copy()
+        moves: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         if n_old and rng is not None and len(kps):
             kp_tree = cKDTree(kps.points)
             for i in range(n_old):
@@ -243,9 +251,11 @@ class PartTracker:
                 # than a 3-point sample; the moved/still decision above is the paper's).
                 inl = pairs[fit.inliers]
                 R_ls, t_ls = fit_rigid(pk.points[inl[:, 0]], kps.points[inl[:, 1]])
-                self.centres[i] = R_ls @ self.centres[i] + t_ls
-                self.normals[i] = R_ls @ self.normals[i]
+                self._carry(i, R_ls, t_ls)
+                moves[i] = (R_ls, t_ls)
                 confirmed[i] = True
+        if self.config.carry_lost and cfg.segments is not None and moves:
+            confirmed |= self._carry_lost(confirmed, prev_segment, moves)
         if not pushed:
             # After a change by hand nothing is "seen moving": the observation only re-finds
             # the parts (and births new ones).
@@ -258,11 +268,47 @@ class PartTracker:
         # Visible parts that were not re-anchored still show their current points.
         for i in range(self.n_parts):
             if i not in members:
-                members_all[i] = self._members(cloud, seg, self.centres[i])[0]
+                members_all[i], self.part_segment[i] = self._members(cloud, seg,
+                                                                     self.centres[i])
         self.last = Perception(cloud, seg, kps, members_all)
         pad = np.zeros(n_new, np.int64)
         return StepResult(observed, n_new, np.r_[disp, np.full(n_new, np.nan)],
                           np.r_[n_match, pad], np.r_[n_inl, pad])
+
+    def _carry(self, i: int, R: np.ndarray, t: np.ndarray) -> None:
+        """Move part i (centre, normal and stored key points) by q = R p + t."""
+        self.centres[i] = R @ self.centres[i] + t
+        self.normals[i] = R @ self.normals[i]
+        pk = self.part_keypoints[i]
+        self.part_keypoints[i] = Keypoints(pk.points @ R.T + t, pk.descriptors, pk.view)
+
+    def _carry_lost(self, confirmed: np.ndarray, prev_segment: np.ndarray,
+                    moves: dict[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """Carry parts that were not seen along with the parts found on their surface segment.
+
+        A part that was on segment S in the previous observation and is lost now moves with
+        the parts of S that were found (segments do not cross objects), if they agree to
+        within `inlier_threshold` on where its centre went. Its observation stays "not seen";
+        only its pose (and so its key points) follow, so that it can be found again instead
+        of staying behind where its object was. Returns (N_old,) bool: carried parts."""
+        cfg = self.config
+        carried = np.zeros(len(confirmed), bool)
+        # Only parts whose place was known at the previous observation: a part lost for
+        # longer may sit where another object is now, and would be carried with that one.
+        recent = self.last_seen >= self.n_steps - 1
+        for i in np.flatnonzero(~confirmed & (prev_segment >= 0) & recent[: len(confirmed)]):
+            mates = [j for j in moves if prev_segment[j] == prev_segment[i]]
+            if not mates:
+                continue
+            pred = np.array([moves[j][0] @ self.centres[i] + moves[j][1] for j in mates])
+            mid = np.median(pred, axis=0)
+            if np.max(np.linalg.norm(pred - mid, axis=1)) > cfg.inlier_threshold:
+                continue  # the mates disagree: not one rigid surface
+            k = mates[int(np.argmin(np.linalg.norm(pred - mid, axis=1)))]
+            self._carry(int(i), *moves[k])
+            self.last_seen[i] = self.n_steps
+            carried[i] = True
+        return carried
 
     def _match_part(self, pk: Keypoints, kps: Keypoints, kp_tree: cKDTree,
                     centre: np.ndarray) -> np.ndarray:
@@ -307,6 +353,7 @@ class PartTracker:
         out: dict[int, np.ndarray] = {}
         for i in parts:
             idx, s = self._members(cloud, seg, self.centres[i])
+            self.part_segment[i] = s
             if s < 0:
                 continue
             out[int(i)] = idx
@@ -368,6 +415,7 @@ class PartTracker:
         self.normals = np.r_[self.normals, np.zeros_like(C)]
         self.born = np.r_[self.born, np.full(len(C), self.n_steps, np.int64)]
         self.last_seen = np.r_[self.last_seen, np.full(len(C), self.n_steps, np.int64)]
+        self.part_segment = np.r_[self.part_segment, np.full(len(C), -1, np.int64)]
         self.part_keypoints += [Keypoints.empty() for _ in range(len(C))]
         got = self._reanchor(cloud, seg, kps, kp_seg, np.arange(start, self.n_parts))
         members.update(got)
@@ -384,7 +432,8 @@ class PartTracker:
         kp_desc = (np.concatenate([k.descriptors for k in self.part_keypoints])
                    if self.part_keypoints else np.zeros((0, 128), np.float32))
         np.savez_compressed(buf, centres=self.centres, positions=self.positions,
-                            normals=self.normals, born=self.born, last_seen=self.last_seen, lens=lens, kp_pts=kp_pts,
+                            normals=self.normals, born=self.born, last_seen=self.last_seen,
+                            part_segment=self.part_segment, lens=lens, kp_pts=kp_pts,
                             kp_desc=np.round(kp_desc).clip(0, 255).astype(np.uint8))
         return {"config": self.config.to_dict(), "n_steps": self.n_steps,
                 "arrays": base64.b64encode(buf.getvalue()).decode("ascii")}
@@ -397,6 +446,7 @@ class PartTracker:
         t.centres, t.positions, t.normals = z["centres"], z["positions"], z["normals"]
         t.born = z["born"]
         t.last_seen = z["last_seen"]
+        t.part_segment = z["part_segment"]
         t.n_steps = int(state["n_steps"])
         ends = np.cumsum(z["lens"])
         starts = ends - z["lens"]
