@@ -132,7 +132,7 @@ def _cup_body() -> list[Panel]:
     return panels
 
 
-def _tape_outside(az_deg: float, z: float, rgb: RGB, width: float = 0.011, height: float = 0.013) -> Panel:
+def _tape_outside(az_deg: float, z: float, rgb: RGB, width: float = 0.008, height: float = 0.010) -> Panel:
     a = np.radians(az_deg)
     r = CUP_RADIUS + CUP_WALL + 0.0012
     return Panel((r * np.cos(a), r * np.sin(a), z), (0.0008, width, height), float(a), rgb)
@@ -141,7 +141,7 @@ def _tape_outside(az_deg: float, z: float, rgb: RGB, width: float = 0.011, heigh
 def _tape_inside_wall(az_deg: float, z: float, rgb: RGB) -> Panel:
     a = np.radians(az_deg)
     r = CUP_RADIUS - CUP_WALL - 0.0012
-    return Panel((r * np.cos(a), r * np.sin(a), z), (0.0008, 0.011, 0.012), float(a), rgb)
+    return Panel((r * np.cos(a), r * np.sin(a), z), (0.0008, 0.008, 0.009), float(a), rgb)
 
 
 def cups() -> list[ObjectSpec]:
@@ -152,8 +152,8 @@ def cups() -> list[ObjectSpec]:
         "cup-plain": (None, "no mark"),
         "cup-red-side": (_tape_outside(75.0, 0.010, TAPE["red"]), "red tape outside, azimuth 75"),
         "cup-blue-low": (_tape_outside(335.0, -0.020, TAPE["blue"]), "blue tape outside low, azimuth 335"),
-        "cup-yellow-rim": (_tape_outside(300.0, 0.020, TAPE["yellow"], height=0.009), "yellow tape outside by the rim, azimuth 300"),
-        "cup-green-bottom": (Panel((0.008, -0.006, bottom_z), (0.010, 0.010, 0.0008), 0.3, TAPE["green"]),
+        "cup-yellow-rim": (_tape_outside(300.0, 0.022, TAPE["yellow"], height=0.007), "yellow tape outside by the rim, azimuth 300"),
+        "cup-green-bottom": (Panel((0.010, -0.008, bottom_z), (0.008, 0.008, 0.0008), 0.3, TAPE["green"]),
                              "green tape inside on the bottom"),
         "cup-magenta-inner": (_tape_inside_wall(320.0, -0.012, TAPE["magenta"]),
                               "magenta tape low inside on the wall, azimuth 320"),
