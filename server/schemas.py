@@ -143,6 +143,8 @@ class StepOut(_Out):
     new_parts: list[int]
     proposal_id: str | None
     at: float
+    probabilities: list[float] | None = Field(None, description="recognition: P(object) after it")
+    entropy: float | None = Field(None, description="recognition: entropy of P(object), nats")
 
 
 class StepResult(_Out):

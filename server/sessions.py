@@ -15,11 +15,24 @@ Every act goes through `Session.act` under the session's act lock, and through t
 lock, so two approvals at once push once and one session holds the robot at a time.
 Errors the caller made are `Refused` (HTTP 4xx at the web edge); robot failures `RobotError`.
 
-Episode protocol (what the robot process is asked; see server.synthetic_episode):
+Segmentation episode protocol (what the robot process is asked; see
+server.synthetic_episode.SyntheticEpisode):
     reset() -> {"n_parts", "positions"}; parts() -> {"centres", "normals", "reachable",
     "clouds"}; push(part, direction) and rescan() -> {"action", "observed", "n_parts",
     "positions"}; ground_truth() -> labels; save_scene() -> JSON; restore_scene(state);
     stop(); reset_stop().
+
+Recognition episode protocol (see server.synthetic_episode.SyntheticRecognitionEpisode;
+viewpoints are [elevation, azimuth] in degrees, probabilities are over `objects` in order,
+entropies in nats):
+    reset() -> {"objects": [name], "viewpoint", "probabilities", "entropy"} (the first look);
+    candidates() -> [{"viewpoint", "gain"}] best first (the planner's expected entropy
+    reduction); rotate(viewpoint) -> {"viewpoint" (reached), "probabilities", "entropy"};
+    particles() -> {"viewpoints" (P, 2), "objects" (P,) indices, "weights" (P,)};
+    ground_truth() -> object name; save_scene() -> JSON (the filter included);
+    restore_scene(state); stop(); reset_stop().
+The session stops proposing once the entropy is below `recognition_entropy_stop` or after
+`recognition_max_iterations` rotations (the paper: H < 0.1 or 15 iterations).
 """
 
 from __future__ import annotations
@@ -53,6 +66,12 @@ ROBOT_FACTORIES = {
     "sim": "server.episode:make_sim_episode",
     "synthetic": "server.synthetic_episode:SyntheticEpisode",
 }
+#: the same robot names for recognition sessions (the in-hand set-up)
+RECOGNITION_FACTORIES = {
+    "sim": "server.recognition_episode:make_recognition_episode",
+    "synthetic": "server.synthetic_episode:SyntheticRecognitionEpisode",
+}
+RECOGNITION_FORMAT = "nudge.recognition-record/1"
 
 
 class Refused(Exception):
@@ -118,6 +137,10 @@ class Robot:
         self.settings = settings
         spec = settings.robot
         self.factory = ROBOT_FACTORIES.get(spec, spec) if spec != "none" else None
+        rspec = settings.recognition_robot or spec
+        self.recognition_factory = (
+            RECOGNITION_FACTORIES.get(rspec, rspec if ":" in rspec else None) if rspec != "none" else None
+        )
         self.process = RobotProcess()
         self.lock = asyncio.Lock()
         self.holder: str | None = None
@@ -125,18 +148,25 @@ class Robot:
 
     async def attach(self, session: Session) -> None:
         """Make the robot hold `session`'s scene (caller holds `lock`)."""
-        if self.factory is None:
-            raise Refused(409, "this server has no robot (--robot none)")
+        factory = self.factory if session.kind == "segmentation" else self.recognition_factory
+        if factory is None:
+            raise Refused(409, f"this server has no robot for {session.kind} sessions")
         if self.holder == session.id and self.process.alive:
             return
         self.holder = None
         self.process.clear_stop()
-        await self.process.open(
-            self.factory, {"scene": session.scene, "seed": session.seed}, timeout=300
-        )
+        await self.process.open(factory, {"scene": session.scene, "seed": session.seed}, timeout=300)
         first = await self.process.call("reset", timeout=300)
         if session.scene_state is not None:
             await self.process.call("restore_scene", session.scene_state, timeout=300)
+        elif session.kind == "recognition":
+            if session.record is None:
+                session.record = {
+                    "format": RECOGNITION_FORMAT,
+                    "objects": [str(o) for o in first["objects"]],
+                    "initial": {k: first[k] for k in ("viewpoint", "probabilities", "entropy")},
+                    "provenance": session.provenance(),
+                }
         elif session.log is None:
             n = int(first["n_parts"])
             if n < 1:
@@ -169,9 +199,18 @@ class Session:
         self.source = row.source
         self.created = row.created
         self.scene_state = row.scene_state
-        self.log: InteractionLog | None = (
-            None if row.log_json is None else InteractionLog.from_json(row.log_json)
-        )
+        self.log: InteractionLog | None = None
+        #: recognition: {"format", "objects", "initial": {viewpoint, probabilities, entropy},
+        #: "provenance"}; the iterations are the steps
+        self.record: dict[str, Any] | None = None
+        if row.log_json is not None:
+            if self.kind == "recognition":
+                self.record = row.log_json
+            else:
+                self.log = InteractionLog.from_json(row.log_json)
+        self.particles_info: dict[str, Any] | None = None
+        self.thought_version: int | None = None
+        self.think_failed: int | None = None
         self.labels: dict[int, Any] = {int(k): v for k, v in row.labels.items()}
         self.object_label: str | None = row.object
         self.steps: list[dict[str, Any]] = list(row.steps)
@@ -199,7 +238,35 @@ class Session:
 
     @property
     def n_steps(self) -> int:
+        if self.kind == "recognition":
+            return sum(1 for st in self.steps if st.get("viewpoint") is not None)
         return 0 if self.log is None else self.log.n_steps
+
+    @property
+    def started(self) -> bool:
+        """The robot has looked at this session's scene (or the log was imported)."""
+        return (self.record if self.kind == "recognition" else self.log) is not None
+
+    def iterations(self) -> list[dict[str, Any]]:
+        """Recognition: the belief after the first look and after every rotation."""
+        if self.record is None:
+            return []
+        return [self.record["initial"]] + [
+            {k: st.get(k) for k in ("viewpoint", "probabilities", "entropy")}
+            for st in self.steps
+            if st.get("viewpoint") is not None
+        ]
+
+    def view_particles(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Recognition particles for the 3-D view: (P, 3) unit directions (x towards azimuth
+        0, z up), (P,) object index, (P,) weight; None before the first look."""
+        info = self.particles_info
+        if not info or not info.get("viewpoints"):
+            return None
+        vp = np.radians(np.asarray(info["viewpoints"], float).reshape(-1, 2))
+        el, az = vp[:, 0], vp[:, 1]
+        dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+        return dirs, np.asarray(info["objects"], np.int64), np.asarray(info["weights"], float)
 
     @property
     def n_parts(self) -> int:
@@ -228,7 +295,7 @@ class Session:
             "n_steps": self.n_steps,
             "n_parts": self.n_parts,
             "source": self.source,
-            "robot_started": self.log is not None and self.source == "robot",
+            "robot_started": self.started and self.source == "robot",
             "status": self.status,
             "error": self.error,
             "labelled": len(self.labels) if self.kind == "segmentation" else int(self.object_label is not None),
@@ -242,6 +309,18 @@ class Session:
         return [self.labels.get(i) for i in range(self.log.n_parts)]
 
     def export_log(self) -> dict[str, Any]:
+        if self.kind == "recognition":
+            if self.record is None:
+                raise Refused(409, "nothing observed yet: the object has not been looked at")
+            prov = dict(self.record.get("provenance") or {})
+            prov.update({"exported": time.time(), "session": self.id, "code_version": code_version()})
+            return {
+                "format": RECOGNITION_FORMAT,
+                "objects": self.record["objects"],
+                "iterations": self.iterations(),
+                "ground_truth": self.object_label,
+                "provenance": prov,
+            }
         if self.log is None:
             raise Refused(409, "nothing observed yet: the robot has not looked at the scene")
         out = self.log.with_ground_truth(self.labels_list()).to_json()
@@ -318,7 +397,9 @@ class Session:
             if self.closed:
                 break
             try:
-                if self.kind == "segmentation" and self.log is not None and not self._current():
+                if self.started and self.source == "robot" and self.kind == "recognition" and not self._current():
+                    await self.think_recognition()
+                elif self.kind == "segmentation" and self.log is not None and not self._current():
                     await self.think()
                 if (
                     self.mode == "auto"
@@ -334,6 +415,7 @@ class Session:
                 self.error = str(exc)
                 if self.mode == "auto":
                     self.mode = "paused"
+                self._thinking_failed()
                 self.publish_state()
             except asyncio.CancelledError:
                 raise
@@ -341,10 +423,18 @@ class Session:
                 log.exception("session %s loop", self.id)
                 self.status = "error"
                 self.error = f"{type(exc).__name__}: {exc}"
+                self._thinking_failed()
                 self.publish_state()
 
+    def _thinking_failed(self) -> None:
+        """Wake whoever waits for a proposal: this state has none (see `error`)."""
+        if not self._current():
+            self.think_failed = self.version
+            self.thought.set()
+
     def _current(self) -> bool:
-        return self.belief is not None and self.belief.t == self.n_steps and self.proposal is not None and self.proposal.version == self.version
+        """The proposal (or the finding that there is none) is for the current state."""
+        return self.thought_version == self.version
 
     def candidates(self) -> list[int]:
         """Parts the robot may push now: born, and reachable when the robot said so."""
@@ -388,9 +478,58 @@ class Session:
             )
         else:
             self.proposal = None
+        self.thought_version = version
         self.thought.set()
         self.publish_state()
         self.publish({"type": "belief", **self.belief_json()})
+        self.publish({"type": "proposal", "proposal": self.proposal_json()})
+
+    def recognition_done(self) -> str | None:
+        """Why a recognition session proposes no more rotations (None: it goes on)."""
+        its = self.iterations()
+        if its and its[-1]["entropy"] is not None and its[-1]["entropy"] < self.settings.recognition_entropy_stop:
+            return f"recognised: the entropy is below {self.settings.recognition_entropy_stop:g} nats"
+        if self.n_steps >= self.settings.recognition_max_iterations:
+            return f"stopped after {self.settings.recognition_max_iterations} rotations"
+        return None
+
+    async def think_recognition(self) -> None:
+        """The planner's ranked viewpoints (in the robot process, where the filter lives)."""
+        version = self.version
+        self.thought.clear()
+        self.status = "thinking"
+        self.publish_state()
+        try:
+            ranked: list[dict[str, Any]] = []
+            if self.recognition_done() is None:
+                robot = self.manager.robot
+                async with robot.lock:
+                    await robot.attach(self)
+                    got = await robot.process.call("candidates", timeout=self.settings.act_timeout_s)
+                    if self.particles_info is None:
+                        self.particles_info = await robot.process.call("particles")
+                ranked = [
+                    {"viewpoint": [float(c["viewpoint"][0]), float(c["viewpoint"][1])], "gain": float(c["gain"])}
+                    for c in got
+                    if np.all(np.isfinite(c["viewpoint"])) and np.isfinite(c["gain"])
+                ]
+        finally:
+            self.status = "idle"
+        if version != self.version or self.closed:
+            return
+        if ranked:
+            self.proposal = Proposal(secrets.token_hex(8), version, self.n_steps, ranked, 0)
+            self.known_proposals[self.proposal.id] = self.proposal
+            await asyncio.to_thread(
+                self.manager.store.add_proposal, self.id, self.proposal.id, self.n_steps,
+                {"target": self.proposal.target, "ranked": ranked[:20]},
+            )
+        else:
+            self.proposal = None
+        self.thought_version = version
+        self.thought.set()
+        self.publish_state()
+        self.publish({"type": "belief", "t": self.n_steps, "iterations": self.iterations()[-1:]})
         self.publish({"type": "proposal", "proposal": self.proposal_json()})
 
     def _normal(self, part: int) -> list[float] | None:
@@ -418,10 +557,8 @@ class Session:
 
     async def current_proposal(self, timeout: float = 120.0) -> Proposal:
         """The open proposal for the current state, waiting while the sampler runs."""
-        if self.kind != "segmentation":
-            raise Refused(409, f"{self.kind} sessions have no push proposals yet")
         await self.ensure_started()
-        if self.source == "robot" and self.parts_info is None:
+        if self.kind == "segmentation" and self.source == "robot" and self.parts_info is None:
             await self._fetch_parts()
         deadline = time.monotonic() + timeout
         while not self._current():
@@ -433,46 +570,55 @@ class Session:
                 await asyncio.wait_for(self.thought.wait(), remaining)
             except TimeoutError:
                 continue
-            if self.belief is not None and self.belief.t == self.n_steps and self.proposal is None:
-                raise Refused(409, "no candidate push: no part is reachable")
-        assert self.proposal is not None
+            if self.think_failed == self.version and not self._current():
+                self.think_failed = None
+                self.thought.clear()
+                raise Refused(503, f"the proposal could not be made: {self.error}")
+        if self.proposal is None:
+            if self.kind == "recognition":
+                raise Refused(409, f"no rotation proposed: {self.recognition_done() or 'no candidate viewpoint'}")
+            raise Refused(409, "no candidate push: no part is reachable")
         return self.proposal
 
     # ------------------------------------------------------------- acting
 
     async def ensure_started(self) -> None:
         """Start the robot for this session if it never looked (creation stays cheap)."""
-        if self.log is not None:
+        if self.started:
             return
         if self.source != "robot":
             raise Refused(409, "this session has no log")
         async with self.manager.robot.lock:
-            if self.log is None:
-                self.status = "acting"
+            if self.started:
+                return
+            self.status = "acting"
+            self.publish_state()
+            robot = self.manager.robot
+            try:
+                await robot.attach(self)
+                if self.kind == "segmentation":
+                    self.parts_info = await robot.process.call("parts")
+                else:
+                    self.particles_info = await robot.process.call("particles")
+                state = await robot.process.call("save_scene")
+            except RobotError as exc:
+                # e.g. the simulator is not installed or the scene is unknown: the session
+                # shows the error and stays usable (delete it, or retry once fixed).
+                self.status = "error"
+                self.error = f"the robot could not start: {exc}"
+                robot.holder = None
+                self.record = None if self.kind == "recognition" else self.record
                 self.publish_state()
-                try:
-                    await self.manager.robot.attach(self)
-                    self.parts_info = await self.manager.robot.process.call("parts")
-                    state = await self.manager.robot.process.call("save_scene")
-                except RobotError as exc:
-                    # e.g. the simulator is not installed or the scene is unknown: the session
-                    # shows the error and stays usable (delete it, or retry once fixed).
-                    self.status = "error"
-                    self.error = f"the robot could not start: {exc}"
-                    self.manager.robot.holder = None
-                    self.publish_state()
-                    raise Refused(503, self.error) from None
-                self.status = "idle"
-                assert self.log is not None
-                self.scene_state = state
-                await asyncio.to_thread(
-                    self.manager.store.update_session,
-                    self.id,
-                    log_json=self.log.to_json(),
-                    scene_state=state,
-                )
-                self.wake.set()
-                self.publish_state()
+                raise Refused(503, self.error) from None
+            self.status = "idle"
+            self.error = None
+            self.scene_state = state
+            record = self.record if self.kind == "recognition" else self.log.to_json()  # type: ignore[union-attr]
+            await asyncio.to_thread(
+                self.manager.store.update_session, self.id, log_json=record, scene_state=state
+            )
+            self.wake.set()
+            self.publish_state()
 
     async def _fetch_parts(self) -> None:
         """Part geometry (normals, reachability) from the robot, after a restart: the scene is
@@ -491,11 +637,12 @@ class Session:
         self.thought.clear()
         self.wake.set()
 
-    def _check_can_act(self) -> None:
+    def _check_can_act(self, kind: str = "segmentation") -> None:
         if self.source != "robot":
             raise Refused(409, "this session was imported from a log: it has no robot to act with")
-        if self.kind != "segmentation":
-            raise Refused(409, f"{self.kind} sessions cannot push")
+        if self.kind != kind:
+            what = "push parts" if kind == "segmentation" else "turn the object"
+            raise Refused(409, f"{self.kind} sessions cannot {what}")
         if self.stopped:
             raise Refused(409, "the stop is latched: reset it first")
 
@@ -623,6 +770,82 @@ class Session:
         self.parts_info = parts_info
         self.scene_state = scene_state
         self.steps.append(record)
+        self._after_step(record)
+        return record
+
+    async def approve(self, proposal_id: str) -> dict[str, Any]:
+        self._check_can_act(self.kind)
+        prop = self.known_proposals.get(proposal_id)
+        if prop is None:
+            raise Refused(409, f"proposal {proposal_id} is not known to this session")
+        if self.kind == "recognition":
+            return await self.turn("approve", prop.target["viewpoint"], proposal_id)
+        return await self.act("approve", int(prop.target["part"]), prop.target.get("direction"), proposal_id)
+
+    async def turn(self, source: str, viewpoint: list[float], proposal_id: str | None = None) -> dict[str, Any]:
+        """Recognition: turn the held object to `viewpoint` [elevation, azimuth] degrees, look,
+        and store the iteration (the belief after it). Returns the step once it is durable."""
+        self._check_can_act("recognition")
+        el, az = float(viewpoint[0]), float(viewpoint[1])
+        if not (np.isfinite(el) and np.isfinite(az) and -90.0 <= el <= 90.0):
+            raise Refused(422, "viewpoint must be [elevation in -90..90, azimuth] in degrees")
+        await self.ensure_started()
+        async with self.act_lock:
+            if proposal_id is not None:
+                self._claim(proposal_id)
+            self._check_can_act("recognition")
+            robot = self.manager.robot
+            async with robot.lock:
+                self.status = "acting"
+                self.publish_state()
+                robot.acting_for = self.id
+                try:
+                    await robot.attach(self)
+                    if self.stopped:
+                        raise Refused(409, "the stop is latched: reset it first")
+                    got = await robot.process.call("rotate", [el, az % 360.0], timeout=self.settings.act_timeout_s)
+                    particles = await robot.process.call("particles")
+                    scene_state = await robot.process.call("save_scene")
+                except RobotRefused as exc:
+                    raise Refused(422, str(exc).split(": ", 1)[-1]) from None
+                except RobotError as exc:
+                    if robot.process.stop_latched or self.stopped:
+                        await self._latch(f"rotation aborted: {exc}")
+                        raise Refused(409, "rotation aborted: the stop is latched") from None
+                    self.error = str(exc)
+                    robot.holder = None
+                    raise
+                finally:
+                    robot.acting_for = None
+                    self.status = "idle"
+            probs = [float(p) for p in got["probabilities"]]
+            record = {
+                "t": len(self.steps),
+                "source": source,
+                "action": None,
+                "viewpoint": [float(got["viewpoint"][0]), float(got["viewpoint"][1])],
+                "direction": None,
+                "observed": [],
+                "new_parts": [],
+                "proposal_id": proposal_id,
+                "at": time.time(),
+                "probabilities": [p if np.isfinite(p) else 0.0 for p in probs],
+                "entropy": inference_float(got["entropy"]),
+            }
+            await asyncio.to_thread(
+                self.manager.store.add_step, self.id, record["t"], record,
+                log_json=self.record, scene_state=scene_state,
+            )
+            if proposal_id is not None:
+                await asyncio.to_thread(self.manager.store.add_decision, self.id, proposal_id, "approve")
+            self.particles_info = particles
+            self.scene_state = scene_state
+            self.steps.append(record)
+            self._after_step(record)
+            return record
+
+    def _after_step(self, record: dict[str, Any]) -> None:
+        """The state moved: proposals made before are stale; think again; tell the pages."""
         self.version += 1
         self.error = None
         if self.proposal is not None and self.proposal.status == "open":
@@ -632,14 +855,6 @@ class Session:
         self.wake.set()
         self.publish({"type": "step", "step": record})
         self.publish_state()
-        return record
-
-    async def approve(self, proposal_id: str) -> dict[str, Any]:
-        self._check_can_act()
-        prop = self.known_proposals.get(proposal_id)
-        if prop is None:
-            raise Refused(409, f"proposal {proposal_id} is not known to this session")
-        return await self.act("approve", int(prop.target["part"]), prop.target.get("direction"), proposal_id)
 
     async def reject(self, proposal_id: str) -> Proposal | None:
         async with self.act_lock:
@@ -666,8 +881,10 @@ class Session:
         """One cycle with the policy's own choice (auto and paused modes)."""
         if self.mode == "manual":
             raise Refused(409, "manual mode: approve the proposal to step")
-        self._check_can_act()
+        self._check_can_act(self.kind)
         prop = await self.current_proposal()
+        if self.kind == "recognition":
+            return await self.turn("policy", prop.target["viewpoint"], prop.id)
         return await self.act("policy", int(prop.target["part"]), prop.target.get("direction"), prop.id)
 
     async def rescan(self) -> dict[str, Any]:
@@ -763,6 +980,9 @@ class Session:
                 raise Refused(422, "recognition ground truth is `object`, not `labels`")
             if obj is None:
                 raise Refused(422, "give `object`: the name of the object in the hand")
+            known = (self.record or {}).get("objects")
+            if known and obj not in known:
+                raise Refused(422, f"unknown object {obj!r}; known: {', '.join(known)}")
             await asyncio.to_thread(self.manager.store.set_labels, self.id, {}, {"object": obj}, obj)
             self.object_label = obj
         self.publish({"type": "labels", "labels": {str(k): v for k, v in self.labels.items()}, "object": self.object_label})
@@ -777,12 +997,24 @@ class Session:
         async with robot.lock:
             await robot.attach(self)
             gt = await robot.process.call("ground_truth")
+        if self.kind == "recognition":
+            await self.set_ground_truth(None, str(gt))
+            return
         await self.set_ground_truth({str(i): v for i, v in enumerate(gt[: self.n_parts])}, None)
 
     async def quality(self) -> dict[str, Any]:
         """Fowlkes-Mallows per log prefix (index 0: before any action) and mean uncertainty."""
         if self.kind != "segmentation":
-            return {"kind": self.kind, "steps": [], "true_probability": [], "entropy": [], "labelled": int(self.object_label is not None)}
+            its = self.iterations()
+            objects = (self.record or {}).get("objects") or []
+            k = objects.index(self.object_label) if self.object_label in objects else None
+            return {
+                "kind": self.kind,
+                "steps": list(range(len(its))),
+                "true_probability": [None if k is None else inference_float(it["probabilities"][k]) for it in its],
+                "entropy": [inference_float(it["entropy"]) if it["entropy"] is not None else None for it in its],
+                "labelled": int(self.object_label is not None),
+            }
         if self.log is None:
             return {"kind": self.kind, "steps": [], "fowlkes_mallows": [], "entropy": [], "labelled": len(self.labels)}
         log_ = self.log
@@ -896,19 +1128,23 @@ class SessionManager:
         return kinds
 
     def recognition_available(self) -> bool:
-        try:
-            import server.recognition_episode  # noqa: F401
-        except ImportError:
+        """A recognition episode is configured and its module can be found (not imported:
+        that happens in the robot process)."""
+        spec = self.robot.recognition_factory
+        if spec is None:
             return False
-        return True
+        import importlib.util
+
+        try:
+            return importlib.util.find_spec(spec.partition(":")[0]) is not None
+        except (ImportError, ValueError):
+            return False
 
     async def create(self, kind: str, scene: str | None, seed: int | None, mode: str) -> Session:
         self._check_room()
         if kind == "recognition" and not self.recognition_available():
-            raise Refused(422, "recognition sessions are not available in this build")
-        if kind == "recognition":
-            raise Refused(422, "recognition sessions are not wired into the dashboard yet")
-        if self.robot.factory is None:
+            raise Refused(422, "recognition sessions are not available with this robot")
+        if kind == "segmentation" and self.robot.factory is None:
             raise Refused(409, "this server has no robot (--robot none): import a log instead")
         row = SessionRow(
             id=secrets.token_hex(6),

@@ -36,6 +36,9 @@ class Settings(BaseSettings):
     #: "sim" (the pybullet robot), "none" (log-only sessions), or "module:Factory" returning
     #: an episode object (see server.robot_process).
     robot: str = "sim"
+    #: the robot for recognition sessions (default: the same name as `robot`, i.e. the
+    #: in-hand set-up of that robot; "none": no recognition sessions)
+    recognition_robot: str | None = None
     scene: str | None = None
     seed: int = Field(0, ge=0)
     operator_token: str = ""
@@ -46,6 +49,10 @@ class Settings(BaseSettings):
     alternatives: int = Field(5, ge=1, le=50)
     #: start the viser 3-D view (off in some tests).
     viewer: bool = True
+    #: recognition stops proposing below this entropy of P(object), nats, or after this many
+    #: rotations (the paper: 0.1 and 15)
+    recognition_entropy_stop: float = Field(0.1, ge=0.0, allow_inf_nan=False)
+    recognition_max_iterations: int = Field(15, ge=1, le=1000)
     #: where the sampler and mutual information run: a worker "process" (the GIL stays
     #: with the server) or a "thread" (nogil compiled loops; cheaper to start)
     compute: Literal["process", "thread"] = "process"

@@ -213,3 +213,132 @@ def narrow_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:
 def dense_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:
     """A synthetic scene of 20 parts x 1000 points = 20k points (the 3-D stream benchmark)."""
     return SyntheticEpisode(scene, seed, parts_per_object=5, n_hidden=0, points_per_part=1000)
+
+
+class SyntheticRecognitionEpisode:
+    """A robot-free recognition episode: one of K objects is held; turning it to a viewpoint
+    shows a 2-D feature that depends on the object and the viewpoint, plus noise.
+
+    It speaks the recognition episode protocol of `server.sessions`. The belief is exact
+    (a Bayes filter over the objects given the commanded viewpoints; the paper's filter is
+    over (object, viewpoint) because the in-hand pose is uncertain, here it is known), and
+    the particles for the 3-D view are drawn from it around the viewpoints seen so far.
+    Candidates are the grid's viewpoints ranked by the expected reduction of the entropy of
+    P(object) (Monte Carlo over the feature noise, seeded), the paper's planner criterion.
+    """
+
+    ELEVATIONS = (-60.0, -30.0, 0.0, 30.0, 60.0)
+    AZIMUTHS = tuple(float(a) for a in range(0, 360, 45))
+
+    def __init__(self, scene: str | None = None, seed: int = 0, *, n_objects: int = 4,
+                 noise: float = 0.4, n_particles: int = 400) -> None:
+        if n_objects < 2:
+            raise ValueError("recognition needs at least two objects")
+        self.scene = scene or "synthetic-objects"
+        self.seed = int(seed)
+        self.noise = float(noise)
+        self.n_particles = int(n_particles)
+        world_rng, self._rng = (np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(2))
+        self.objects = [f"object-{k}" for k in range(n_objects)]
+        self.views = np.array([(e, a) for e in self.ELEVATIONS for a in self.AZIMUTHS])  # (V, 2) deg
+        # (K, V, 2) features: objects look alike from some sides (ambiguity), not from others
+        base = world_rng.uniform(0, 1, (1, len(self.views), 2))
+        own = world_rng.uniform(0, 1, (n_objects, len(self.views), 2))
+        alike = world_rng.random(len(self.views)) < 0.5
+        self.features = np.where(alike[None, :, None], base + 0.05 * own, own)
+        self.true_object = int(world_rng.integers(n_objects))
+        self.log_p = np.full(n_objects, -np.log(n_objects))
+        self.seen: list[int] = []
+        self.view = 0
+        self._stopped = False
+
+    # ------------------------------------------------------------------ protocol
+
+    def _nearest(self, viewpoint: list[float]) -> int:
+        el, az = float(viewpoint[0]), float(viewpoint[1])
+        if not (np.isfinite(el) and np.isfinite(az)) or not -90.0 <= el <= 90.0:
+            raise ValueError("viewpoint must be [elevation in -90..90, azimuth] degrees")
+        d_az = np.abs((self.views[:, 1] - az + 180.0) % 360.0 - 180.0)
+        return int(np.argmin(np.abs(self.views[:, 0] - el) + d_az))
+
+    def _belief(self) -> dict[str, Any]:
+        p = np.exp(self.log_p - self.log_p.max())
+        p /= p.sum()
+        h = float(-(p[p > 0] * np.log(p[p > 0])).sum())
+        return {"viewpoint": self.views[self.view].tolist(), "probabilities": p.tolist(), "entropy": h}
+
+    def reset(self) -> dict[str, Any]:
+        """The object is in the hand at the first viewpoint; one look."""
+        self.log_p = np.full(len(self.objects), -np.log(len(self.objects)))
+        self.seen = []
+        self._look(0)
+        return {"objects": list(self.objects), **self._belief()}
+
+    def _look(self, v: int) -> None:
+        self.view = v
+        o = self.features[self.true_object, v] + self._rng.normal(0, self.noise, 2)
+        ll = -0.5 * np.sum((self.features[:, v] - o) ** 2, axis=1) / self.noise**2
+        self.log_p = self.log_p + ll
+        self.log_p -= self.log_p.max()
+        self.seen.append(v)
+
+    def candidates(self) -> list[dict[str, Any]]:
+        """Viewpoints ranked by expected entropy reduction (nats), best first."""
+        p = np.exp(self.log_p - self.log_p.max())
+        p /= p.sum()
+        h_now = float(-(p[p > 0] * np.log(p[p > 0])).sum())
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(7, len(self.seen))))
+        gains = []
+        for v in range(len(self.views)):
+            ks = rng.choice(len(self.objects), size=32, p=p)
+            o = self.features[ks, v] + rng.normal(0, self.noise, (32, 2))
+            ll = -0.5 * np.sum((self.features[None, :, v] - o[:, None]) ** 2, axis=2) / self.noise**2
+            post = np.log(p + 1e-300)[None] + ll
+            post = np.exp(post - post.max(axis=1, keepdims=True))
+            post /= post.sum(axis=1, keepdims=True)
+            h = -(post * np.log(np.where(post > 0, post, 1))).sum(axis=1).mean()
+            gains.append(h_now - float(h))
+        order = np.argsort(-np.asarray(gains), kind="stable")
+        return [{"viewpoint": self.views[i].tolist(), "gain": float(gains[i])} for i in order]
+
+    def rotate(self, viewpoint: list[float]) -> dict[str, Any]:
+        """Turn the object to the grid viewpoint nearest `viewpoint`, look, update."""
+        v = self._nearest(viewpoint)
+        if self._stopped:
+            raise RuntimeError("stop is latched")
+        self._look(v)
+        return self._belief()
+
+    def particles(self) -> dict[str, Any]:
+        """(P, 2) viewpoints [el, az] deg, (P,) object index, (P,) weights summing to 1."""
+        p = np.exp(self.log_p - self.log_p.max())
+        p /= p.sum()
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(8, len(self.seen))))
+        objs = rng.choice(len(self.objects), size=self.n_particles, p=p)
+        at = self.views[rng.choice(self.seen, size=self.n_particles)]
+        jitter = rng.normal(0, 8.0, (self.n_particles, 2))
+        vp = np.stack([np.clip(at[:, 0] + jitter[:, 0], -90, 90), (at[:, 1] + jitter[:, 1]) % 360], axis=1)
+        w = p[objs] / p[objs].sum()
+        return {"viewpoints": vp.tolist(), "objects": objs.tolist(), "weights": w.tolist()}
+
+    def ground_truth(self) -> str:
+        return self.objects[self.true_object]
+
+    def save_scene(self) -> dict[str, Any]:
+        return {"log_p": self.log_p.tolist(), "seen": list(self.seen), "view": self.view,
+                "rng": self._rng.bit_generator.state}
+
+    def restore_scene(self, state: dict[str, Any]) -> None:
+        self.log_p = np.asarray(state["log_p"], float)
+        self.seen = [int(v) for v in state["seen"]]
+        self.view = int(state["view"])
+        self._rng.bit_generator.state = state["rng"]
+
+    def stop(self) -> None:
+        self._stopped = True
+
+    def reset_stop(self) -> None:
+        self._stopped = False
+
+    def close(self) -> None:
+        pass

@@ -166,6 +166,7 @@ class Viewer:
         self._cloud: Any = None
         self._offsets: np.ndarray = np.zeros(1, np.int64)
         self._handles: list[Any] = []
+        self._particle_clouds: list[Any] = []
         self._sample = 0
         self.updates = 0  # scene updates sent (for the benchmark)
 
@@ -372,18 +373,23 @@ class Viewer:
 
     def _draw_particles(self, snap: Snapshot) -> None:
         if snap.particles is None:
+            for h in self._particle_clouds:
+                h.remove()
+            self._particle_clouds = []
             return
         dirs, objs, w = snap.particles
         radius = 0.15
         size = 0.004 + 0.02 * np.sqrt(np.asarray(w, float) / max(float(np.max(w)), 1e-12))
         # viser point clouds have one size: bin particles by weight into a few clouds
         bins = np.digitize(size, np.quantile(size, [0.25, 0.5, 0.75]))
+        self._particle_clouds = []
         for b in range(4):
             sel = bins == b
-            self.server.scene.add_point_cloud(
+            h = self.server.scene.add_point_cloud(
                 f"/recognition/particles_{b}",
                 points=(radius * np.asarray(dirs, float)[sel] + np.array([0, 0, 0.4])).astype(np.float32),
                 colors=PALETTE[np.asarray(objs, np.int64)[sel] % len(PALETTE)],
                 point_size=float(size[sel].mean()) if sel.any() else 0.005,
                 point_shape="circle",
             )
+            self._particle_clouds.append(h)

@@ -45,7 +45,11 @@ async def override(body: Override, session: SessionDep) -> dict:
         direction = None if body.direction is None else list(body.direction)
         step = await session.act("override", body.part, direction)
     else:
-        raise Refused(409, f"{session.kind} sessions cannot be overridden yet")
+        if body.part is not None or body.direction is not None:
+            raise Refused(422, "recognition overrides take `viewpoint` [elevation, azimuth], not `part`")
+        if body.viewpoint is None:
+            raise Refused(422, "give `viewpoint`: [elevation, azimuth] in degrees")
+        step = await session.turn("override", list(body.viewpoint))
     return {"session": session.state(), "step": step}
 
 
