@@ -1,0 +1,209 @@
+"""A recognition episode on the simulated in-hand set-up (Browatzki et al.): the object in
+the hand, the particle filter over (object, viewpoint), the viewpoint planner.
+
+It speaks the recognition episode protocol of `server.sessions` (the one
+`server.synthetic_episode.SyntheticRecognitionEpisode` speaks), with plain lists in and out
+so that it runs behind `server.robot_process`:
+
+    reset() -> belief;  candidates() -> [{"viewpoint", "gain"}, ...] best first;
+    rotate(viewpoint) -> belief;  particles() -> {"viewpoints", "objects", "weights"};
+    ground_truth() -> object name;  history() -> per iteration;  save_scene() -> JSON;
+    restore_scene(state);  stop();  reset_stop();  close()
+
+where belief = {"objects", "viewpoint", "action", "probabilities", "entropy", "iteration",
+"done"}. Viewpoints are [elevation, azimuth] in degrees in the hand frame (Eq. 1-2). `scene`
+names the object set, optionally with the held object: "cups", "boxes", "cups:cup-plain";
+without an object the seed picks one. The set's library is taught on first use and cached
+on disk (`cache`, default ~/.cache/nudge/recognition), so later episodes load it.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.recognition import particle_filter as pf
+from core.recognition.background import remove_background
+from core.recognition.exploration import ExplorationConfig
+from core.recognition.features import view_features
+from core.recognition.planners import PlannerConfig, PlanningMaps
+from core.recognition.recogniser import Iteration, Recogniser, RecognitionConfig
+from robots.inhand import InHandConfig, InHandRobot, learned_library
+from robots.recognition_objects import SETS, object_set
+
+
+def _default_cache() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "nudge" / "recognition"
+
+
+def parse_scene(scene: str | None) -> tuple[str, str | None]:
+    """"cups" -> ("cups", None); "cups:cup-plain" -> ("cups", "cup-plain")."""
+    s = (scene or "cups").strip()
+    set_name, _, obj = s.partition(":")
+    if set_name not in SETS:
+        raise ValueError(f"unknown object set {set_name!r} (choose from {', '.join(SETS)})")
+    return set_name, (obj or None)
+
+
+class RecognitionEpisode:
+    """One object in the hand, recognised by turning it (seeded, restorable).
+
+    criterion: the planner ("variance", "entropy", "random"); resampling: "bootstrap" or
+    "paper"; grasp_jitter_deg: the unknown turn of the object in the hand is uniform within
+    +-this; n_display: particles reported for the 3-D view (the heaviest).
+    """
+
+    def __init__(self, scene: str | None = None, seed: int = 0, *, cache: str | Path | None = None,
+                 particles: int = 75, criterion: str = "variance", resampling: str = "bootstrap",
+                 grasp_jitter_deg: float = 10.0, max_frames: int = 320, n_display: int = 600,
+                 move_seconds: float = 0.0) -> None:
+        set_name, obj = parse_scene(scene)
+        self.set_name = set_name
+        self.scene = f"{set_name}:{obj}" if obj else set_name
+        self.seed = int(seed)
+        specs = object_set(set_name)
+        self.names = [s.name for s in specs]
+        if obj is not None and obj not in self.names:
+            raise ValueError(f"no object {obj!r} in the {set_name} set ({', '.join(self.names)})")
+        self.robot_config = InHandConfig()
+        self.library = learned_library(set_name, specs, Path(cache) if cache else _default_cache(),
+                                       seed=0, robot_config=self.robot_config,
+                                       exploration=ExplorationConfig(max_frames=max_frames,
+                                                                     region=self.robot_config.region))
+        self.maps = self.library.maps()
+        self.config = RecognitionConfig(
+            filter=pf.FilterConfig(particles_per_object=particles, sigma=self.library.calibrated_sigma(),
+                                   resampling=resampling, region=self.robot_config.region),  # type: ignore[arg-type]
+            planner=PlannerConfig(criterion=criterion, max_levels=3),  # type: ignore[arg-type]
+            region=self.robot_config.region)
+        self.pmaps = PlanningMaps(self.maps)
+        s_world, s_robot, s_filter = np.random.SeedSequence(self.seed).spawn(3)
+        world = np.random.default_rng(s_world)
+        self.true_index = self.names.index(obj) if obj else int(world.integers(len(specs)))
+        self.grasp_yaw_deg = float(world.uniform(-grasp_jitter_deg, grasp_jitter_deg))
+        self.start = self.robot_config.region.sample_uniform(world, 1)[0]
+        self.spec = specs[self.true_index]
+        self.robot = InHandRobot(self.robot_config, np.random.default_rng(s_robot))
+        self._rng = np.random.default_rng(s_filter)
+        self.rec = Recogniser(self.maps, self.config, self.pmaps)
+        self.n_display = int(n_display)
+        self.move_seconds = float(move_seconds)
+        self._stopped = False
+
+    # ------------------------------------------------------------------ protocol
+
+    def _look(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        img, vp = self.robot.look(target)
+        return view_features(*remove_background(img, self._rng)), vp
+
+    def _belief(self) -> dict[str, Any]:
+        it = self.rec.history[-1]
+        return {"objects": list(self.names), "viewpoint": it.viewpoint.tolist(),
+                "action": it.action.tolist(), "probabilities": it.probabilities.tolist(),
+                "entropy": float(it.entropy), "iteration": self.rec.iterations, "done": self.rec.done}
+
+    def reset(self) -> dict[str, Any]:
+        """The object is put in the hand, turned to the start viewpoint, and seen once."""
+        self.robot.hold(self.spec, self.grasp_yaw_deg)
+        z, vp = self._look(self.start)
+        self.rec.start(self._rng, z, vp)
+        return self._belief()
+
+    def _require_started(self) -> None:
+        if not self.rec.started:
+            raise ValueError("the episode has not been reset yet")
+
+    def candidates(self) -> list[dict[str, Any]]:
+        """The planner's viewpoint first, then the best cells of its first raster (score:
+        expected information gain in nats, or the variance criterion D; 0 for random)."""
+        self._require_started()
+        # Planning must not consume the filter's stream (a proposal may be rejected).
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(9, len(self.rec.history))))
+        prop = self.rec.propose(rng)
+        out = [{"viewpoint": [float(x) for x in prop.viewpoint], "gain": float(prop.score)}]
+        for v, s in zip(prop.alternatives, prop.alternative_scores, strict=True):
+            out.append({"viewpoint": [float(x) for x in v], "gain": float(s)})
+        return out
+
+    def rotate(self, viewpoint: list[float]) -> dict[str, Any]:
+        """Turn the object to `viewpoint` [elevation, azimuth] (degrees, inside the reachable
+        region), look, update the belief. ValueError for a viewpoint that cannot be reached."""
+        self._require_started()
+        v = np.asarray(viewpoint, dtype=float)
+        if v.shape != (2,) or not np.all(np.isfinite(v)):
+            raise ValueError("viewpoint must be [elevation, azimuth] in degrees")
+        region = self.robot_config.region
+        if not region.contains(v, margin_deg=1e-6):
+            raise ValueError(f"viewpoint {v.tolist()} is outside the reachable region (elevation "
+                             f"{region.el_min:g}..{region.el_max:g}, azimuth {region.az_min:g}..{region.az_max:g})")
+        if self._stopped:
+            raise RuntimeError("stop is latched")
+        t_end = time.monotonic() + self.move_seconds
+        while time.monotonic() < t_end:  # bounded-speed motion; the latch aborts it
+            if self._stopped:
+                raise RuntimeError("rotation aborted: stop latched")
+            time.sleep(0.01)
+        z, vp = self._look(v)
+        self.rec.observe(self._rng, vp, z)
+        return self._belief()
+
+    def particles(self) -> dict[str, Any]:
+        """The heaviest particles for the view sphere display: (P, 2) viewpoints [el, az]
+        degrees on the object's sphere, (P,) object index, (P,) weights summing to 1."""
+        self._require_started()
+        st = self.rec.state
+        assert st is not None
+        n = min(self.n_display, len(st.log_weights))
+        idx = np.argsort(-st.log_weights, kind="stable")[:n]
+        w = np.exp(st.log_weights[idx] - st.log_weights[idx].max())
+        return {"viewpoints": st.viewpoints[idx].tolist(), "objects": st.objects[idx].tolist(),
+                "weights": (w / w.sum()).tolist()}
+
+    def ground_truth(self) -> str:
+        return self.names[self.true_index]
+
+    def history(self) -> dict[str, Any]:
+        """Every iteration so far: viewpoint, action, P(object), entropy, and the true
+        object's probability (for the quality view)."""
+        return {"objects": list(self.names), "iterations": [
+            {"viewpoint": it.viewpoint.tolist(), "action": it.action.tolist(),
+             "probabilities": it.probabilities.tolist(), "entropy": float(it.entropy),
+             "true_probability": float(it.probabilities[self.true_index])}
+            for it in self.rec.history]}
+
+    def save_scene(self) -> dict[str, Any]:
+        """JSON-able state: the robot, the filter, the history, the random streams."""
+        st = self.rec.state
+        return {
+            "robot": self.robot.save_state(),
+            "filter": None if st is None else {
+                "objects": st.objects.tolist(), "viewpoints": st.viewpoints.tolist(),
+                "log_weights": st.log_weights.tolist(), "t": st.t},
+            "history": self.history()["iterations"],
+            "rng": self._rng.bit_generator.state,
+        }
+
+    def restore_scene(self, state: dict[str, Any]) -> None:
+        self.robot.restore_state(state["robot"], self.spec)
+        f = state["filter"]
+        self.rec.state = None if f is None else pf.FilterState(
+            np.asarray(f["objects"], np.int64), np.asarray(f["viewpoints"], float),
+            np.asarray(f["log_weights"], float), int(f["t"]))
+        self.rec.history = [Iteration(np.asarray(h["viewpoint"], float), np.asarray(h["action"], float),
+                                      np.asarray(h["probabilities"], float), float(h["entropy"]))
+                            for h in state["history"]]
+        self._rng.bit_generator.state = state["rng"]
+
+    def stop(self) -> None:
+        self._stopped = True
+
+    def reset_stop(self) -> None:
+        self._stopped = False
+
+    def close(self) -> None:
+        self.robot.close()
