@@ -6,7 +6,9 @@ on a top face (normal near vertical) has no such direction; it is pushed from th
 the scene towards the scene's centre instead (a deviation the paper does not need to state:
 its robot could push down on tops). The rod starts in free space: the start walks back from
 the centre against the push direction until the rod's column holds no cloud point, then
-keeps a gap; the rod then travels the gap plus the push distance.
+keeps a gap; the rod then travels the gap plus the push distance. When that way out is much
+longer than another direction's (the part is behind another object, which the rod would push
+instead), the direction with the shortest way out is taken.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 @dataclass(frozen=True)
@@ -65,13 +68,32 @@ def plan_push(
     above = pts[pts[:, 2] > table_height + 0.004]
     xy = above[:, :2]
     reach = rod_radius + clearance
-    s = 0.0
-    while s <= max_walk:
-        p = centre[:2] - s * d[:2]
-        if len(xy) == 0 or np.min(np.linalg.norm(xy - p, axis=1)) > reach:
-            break
-        s += 0.005
-    else:
+
+    tree = cKDTree(xy) if len(xy) else None
+    steps = np.arange(0.0, max_walk + 1e-9, 0.005)
+
+    def walk(u: np.ndarray) -> float:
+        """How far back from the centre against u the rod's column is first free (inf if
+        never within max_walk)."""
+        if tree is None:
+            return 0.0
+        dist, _ = tree.query(centre[:2] - steps[:, None] * u[:2])
+        free = np.flatnonzero(dist > reach)
+        return float(steps[free[0]]) if len(free) else float("inf")
+
+    s_d = walk(d)
+    if direction is None:
+        # A part behind another object cannot be pushed from that side: the rod would push
+        # the object in front. Of the normal direction and eight others, take the one with
+        # the shortest way out to free space (the normal's if it is within 2 cm of it).
+        angles = np.deg2rad(np.arange(0, 360, 45))
+        others = [np.array([np.cos(a), np.sin(a), 0.0]) for a in angles]
+        walks = [walk(u) for u in others]
+        k = int(np.argmin(walks))
+        if walks[k] + 0.02 < s_d:
+            d, s_d = others[k], walks[k]
+    if not np.isfinite(s_d):
         raise ValueError("no free place to start the push from")
-    start = np.r_[centre[:2] - (s + gap) * d[:2], z]
-    return PushPlan(start, d, float(gap + push_distance))
+    start = np.r_[centre[:2] - (s_d + gap) * d[:2], z]
+    # the rod meets the surface after the gap and the clearance, then pushes push_distance
+    return PushPlan(start, d, float(gap + clearance + push_distance))
