@@ -68,7 +68,7 @@ ROBOT_FACTORIES = {
 }
 #: the same robot names for recognition sessions (the in-hand set-up)
 RECOGNITION_FACTORIES = {
-    "sim": "server.recognition_episode:make_recognition_episode",
+    "sim": "server.recognition_episode:RecognitionEpisode",
     "synthetic": "server.synthetic_episode:SyntheticRecognitionEpisode",
 }
 RECOGNITION_FORMAT = "nudge.recognition-record/1"
@@ -803,7 +803,7 @@ class Session:
                     await robot.attach(self)
                     if self.stopped:
                         raise Refused(409, "the stop is latched: reset it first")
-                    got = await robot.process.call("rotate", [el, az % 360.0], timeout=self.settings.act_timeout_s)
+                    got = await robot.process.call("rotate", [el, az], timeout=self.settings.act_timeout_s)
                     particles = await robot.process.call("particles")
                     scene_state = await robot.process.call("save_scene")
                 except RobotRefused as exc:
@@ -1149,7 +1149,8 @@ class SessionManager:
         row = SessionRow(
             id=secrets.token_hex(6),
             kind=kind,
-            scene=scene or self.settings.scene,
+            # --scene names a segmentation scene; a recognition scene is an object set
+            scene=scene or (self.settings.scene if kind == "segmentation" else None),
             seed=self.settings.seed if seed is None else seed,
             mode=mode,
             stopped=False,

@@ -51,6 +51,8 @@ PALETTE = np.array(
     dtype=np.uint8,
 )
 SELECTED = np.array([255, 255, 0], np.uint8)
+#: where the view sphere of recognition sessions is drawn (metres, robot frame)
+VIEW_SPHERE_CENTRE = (0.0, 0.0, 0.4)
 
 
 @dataclass(frozen=True, eq=False)
@@ -379,15 +381,22 @@ class Viewer:
             return
         dirs, objs, w = snap.particles
         radius = 0.15
-        size = 0.004 + 0.02 * np.sqrt(np.asarray(w, float) / max(float(np.max(w)), 1e-12))
+        if not self._particle_clouds:
+            self._particle_clouds.append(
+                self.server.scene.add_icosphere(
+                    "/recognition/view_sphere", radius=radius, color=(120, 120, 120),
+                    wireframe=True, opacity=0.3, position=VIEW_SPHERE_CENTRE,
+                )
+            )
+        size = 0.003 + 0.009 * np.sqrt(np.asarray(w, float) / max(float(np.max(w)), 1e-12))
         # viser point clouds have one size: bin particles by weight into a few clouds
         bins = np.digitize(size, np.quantile(size, [0.25, 0.5, 0.75]))
-        self._particle_clouds = []
+        del self._particle_clouds[1:]
         for b in range(4):
             sel = bins == b
             h = self.server.scene.add_point_cloud(
                 f"/recognition/particles_{b}",
-                points=(radius * np.asarray(dirs, float)[sel] + np.array([0, 0, 0.4])).astype(np.float32),
+                points=(radius * np.asarray(dirs, float)[sel] + np.asarray(VIEW_SPHERE_CENTRE)).astype(np.float32),
                 colors=PALETTE[np.asarray(objs, np.int64)[sel] % len(PALETTE)],
                 point_size=float(size[sel].mean()) if sel.any() else 0.005,
                 point_shape="circle",

@@ -96,7 +96,9 @@ function watch(sessionId) {
     state.ws.onclose = null;
     state.ws.close();
   }
-  Object.assign(state, { sessionId, session: null, proposal: null, selected: null, labels: {}, parts: [], steps: [] });
+  Object.assign(state, {
+    sessionId, session: null, proposal: null, selected: null, labels: {}, parts: [], steps: [], objects: null,
+  });
   renderSteps();
   const proto = location.protocol === "https:" ? "wss" : "ws";
   // with the token this page counts as an operator page (auto mode acts only while one is)
@@ -142,6 +144,7 @@ function onEvent(msg) {
       break;
     case "labels":
       state.labels = msg.labels || {};
+      $("object-label").textContent = msg.object || "none";
       refreshParts();
       scheduleQuality();
       break;
@@ -163,6 +166,15 @@ function onEvent(msg) {
 
 function renderSession(s) {
   state.session = s;
+  const recognition = !!s && s.kind === "recognition";
+  $("turn-form").hidden = !recognition;
+  $("object-form").hidden = !recognition;
+  $("override").hidden = recognition;
+  $("rescan").hidden = recognition;
+  $("palette").hidden = recognition;
+  $("selection").hidden = recognition;
+  $("quality-title").textContent = recognition ? "Recognition per iteration" : "Quality per push";
+  if (recognition && s.robot_started && !state.objects && !state.objectsLoading) loadObjects();
   const status = $("session-status");
   if (!s) {
     status.textContent = "no session";
@@ -194,9 +206,14 @@ function renderProposal() {
     body.textContent = state.session && state.session.status === "thinking" ? "thinking..." : "no proposal";
     return;
   }
-  const alts = p.alternatives.map((a) => `<li>part ${a.part}: ${a.gain.toFixed(3)} nats</li>`).join("");
+  const what = (c) =>
+    c.viewpoint ? `turn to ${c.viewpoint[0].toFixed(0)}&deg;, ${c.viewpoint[1].toFixed(0)}&deg;` : `part ${c.part}`;
+  const alts = p.alternatives.map((a) => `<li>${what(a)}: ${a.gain.toFixed(3)}</li>`).join("");
+  const target = p.target.viewpoint
+    ? `turn to <b id="proposal-part">${p.target.viewpoint[0].toFixed(1)}&deg;, ${p.target.viewpoint[1].toFixed(1)}&deg;</b>`
+    : `push part <b id="proposal-part">${p.target.part}</b>`;
   body.innerHTML =
-    `<div class="target">push part <b id="proposal-part">${p.target.part}</b> ` +
+    `<div class="target">${target} ` +
     `&middot; gain <b>${p.target.gain.toFixed(3)}</b> nats</div>` +
     `<div class="small">made after ${p.made_at_step} steps</div>` +
     (alts ? `<ol class="alts">${alts}</ol>` : "");
@@ -224,6 +241,36 @@ async function override() {
     return;
   }
   await act(() => api("POST", `/api/sessions/${state.sessionId}/override`, { part: state.selected }));
+}
+
+async function turn() {
+  const viewpoint = [Number($("turn-el").value), Number($("turn-az").value)];
+  await act(() => api("POST", `/api/sessions/${state.sessionId}/override`, { viewpoint }));
+}
+
+async function loadObjects() {
+  // the object names are in the session's record once the object has been looked at
+  state.objectsLoading = true;
+  try {
+    const rec = await api("GET", `/api/sessions/${state.sessionId}/log`);
+    state.objects = rec.objects || null;
+    const dl = $("object-names");
+    dl.innerHTML = "";
+    for (const name of state.objects || []) {
+      const o = document.createElement("option");
+      o.value = name;
+      dl.appendChild(o);
+    }
+  } catch {
+    state.objects = null;
+  } finally {
+    state.objectsLoading = false;
+  }
+}
+
+async function setObject() {
+  const name = $("object-name").value.trim();
+  if (name) await act(() => api("PUT", `/api/sessions/${state.sessionId}/ground-truth`, { object: name }));
 }
 
 // ---------------------------------------------------------------------------- parts
@@ -343,6 +390,12 @@ function drawQuality(q) {
     { values: main || [], colour: "#d62728", name: q.kind === "segmentation" ? "Fowlkes-Mallows" : "P(true object)" },
     { values: q.entropy || [], colour: "#1f77b4", name: q.kind === "segmentation" ? "mean uncertainty" : "entropy" },
   ];
+  // entropies in nats can exceed 1: that series is scaled to its maximum (labelled so)
+  const emax = Math.max(1, ...(q.entropy || []).filter((v) => v !== null));
+  if (emax > 1) {
+    series[1].values = series[1].values.map((v) => (v === null ? null : v / emax));
+    series[1].name += ` / ${emax.toFixed(2)}`;
+  }
   const n = Math.max(1, ...series.map((s) => s.values.length));
   const x = (i) => 30 + (i * (c.width - 40)) / Math.max(1, n - 1);
   const y = (v) => c.height - 20 - v * (c.height - 30);
@@ -376,8 +429,8 @@ function drawQuality(q) {
   });
   const known = (main || []).filter((v) => v !== null);
   $("quality-text").textContent = known.length
-    ? `${series[0].name} after ${known.length - 1} pushes: ${known[known.length - 1].toFixed(3)}`
-    : "label two parts to see quality";
+    ? `${series[0].name} after ${known.length - 1} ${q.kind === "segmentation" ? "pushes" : "rotations"}: ${known[known.length - 1].toFixed(3)}`
+    : q.kind === "segmentation" ? "label two parts to see quality" : "name the object to see P(true object)";
 }
 
 // --------------------------------------------------------------------------- step log
@@ -388,7 +441,8 @@ function renderSteps() {
   for (const s of state.steps.slice(-200).reverse()) {
     const li = document.createElement("li");
     const moved = s.observed.filter((v) => v === 1).length;
-    const what = s.action === null ? "rescan" : `push ${s.action}`;
+    let what = s.action === null ? "rescan" : `push ${s.action}`;
+    if (s.viewpoint) what = `turn to ${s.viewpoint[0].toFixed(0)}°, ${s.viewpoint[1].toFixed(0)}°, H = ${s.entropy === null ? "?" : s.entropy.toFixed(2)}`;
     li.textContent = `${what} (${s.source}) · ${moved} moved` + (s.new_parts.length ? ` · new parts ${s.new_parts.join(", ")}` : "");
     ol.appendChild(li);
   }
@@ -414,10 +468,19 @@ async function start() {
     $("view3d").hidden = true;
     $("view-off").hidden = false;
   }
+  for (const kind of state.config.kinds) {
+    if (kind === "segmentation") continue;
+    const o = document.createElement("option");
+    o.value = kind;
+    o.textContent = kind;
+    $("new-kind").appendChild(o);
+  }
+  $("turn").onclick = turn;
+  $("set-object").onclick = setObject;
   $("session-select").onchange = (e) => watch(e.target.value);
   $("new-session").onclick = () =>
     act(async () => {
-      const s = await api("POST", "/api/sessions", { kind: "segmentation" });
+      const s = await api("POST", "/api/sessions", { kind: $("new-kind").value });
       await loadSessions(s.id);
     });
   $("approve").onclick = approve;

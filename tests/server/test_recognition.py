@@ -112,4 +112,5 @@ def test_view_sphere_particles_in_the_3d_view(make_client) -> None:
     dirs, objs, w = viewer._drawn.particles
     assert dirs.shape == (400, 3) and abs(float(w.sum()) - 1.0) < 1e-9
     assert abs(float((dirs**2).sum(axis=1).max()) - 1.0) < 1e-9
-    assert sum(len(h.points) for h in viewer._particle_clouds) == 400
+    clouds = [h for h in viewer._particle_clouds if hasattr(h, "points")]
+    assert sum(len(h.points) for h in clouds) == 400

@@ -119,3 +119,40 @@ def test_dashboard_end_to_end(server: str) -> None:
             assert not errors, errors
         finally:
             browser.close()
+
+
+def test_dashboard_recognition_session(server: str) -> None:
+    from playwright.sync_api import sync_playwright
+
+    r = httpx.post(f"{server}/api/sessions", json={"kind": "recognition", "seed": 3}, headers=AUTH)
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(f"{server}/?token={TOKEN}&session={sid}")
+            page.wait_for_selector("#proposal-part", timeout=60_000)
+            assert "turn to" in page.locator("#proposal-body").inner_text()
+            assert page.locator("#turn-form").is_visible() and not page.locator("#override").is_visible()
+            page.click("#approve")
+            page.wait_for_function("document.getElementById('step-count').textContent === '1'", timeout=60_000)
+            page.fill("#turn-el", "30")
+            page.fill("#turn-az", "90")
+            page.click("#turn")
+            page.wait_for_function("document.getElementById('step-count').textContent === '2'", timeout=60_000)
+            page.click("#label-from-scene")
+            page.wait_for_function(
+                "document.getElementById('quality-text').textContent.includes('P(true object) after 2 rotations')",
+                timeout=60_000,
+            )
+            steps = httpx.get(f"{server}/api/sessions/{sid}/steps").json()
+            assert steps[-1]["viewpoint"] == [30.0, 90.0] and steps[-1]["source"] == "override"
+            assert httpx.get(f"{server}/api/sessions/{sid}/ground-truth").json()["object"]
+            ARTIFACTS.mkdir(exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "dashboard-recognition.png"))
+            assert not errors, errors
+        finally:
+            browser.close()
