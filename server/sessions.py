@@ -919,13 +919,20 @@ class Session:
         self.publish_state()
 
     async def stop(self, reason: str = "operator stop") -> None:
-        """Latch the stop at once; the push under way (if this session's) halts."""
+        """Latch the stop at once. The robot halts whatever it is doing: a Stop pressed on
+        any session's page must stop the one robot, so a session acting at that moment is
+        latched too (its operator resets it explicitly)."""
         robot = self.manager.robot
         # Latch first, persist after: the robot must not wait for a fsync.
         self.stopped = True
-        if robot.acting_for == self.id or robot.holder == self.id:
+        acting = robot.acting_for
+        if acting is not None or robot.holder == self.id:
             robot.process.stop()
         await self._latch(reason)
+        other = self.manager.sessions.get(acting) if acting not in (None, self.id) else None
+        if other is not None and not other.stopped:
+            other.stopped = True
+            await other._latch(f"stopped from session {self.id}")
 
     async def reset_stop(self) -> None:
         robot = self.manager.robot

@@ -415,3 +415,24 @@ def test_same_seed_same_proposal_in_a_worker_process(make_client, tmp_path) -> N
         p = _proposal(c, sid)
         ranked.append([(p["target"]["part"], p["target"]["gain"])] + [(a["part"], a["gain"]) for a in p["alternatives"]])
     assert ranked[0] == ranked[1]
+
+
+def test_stop_on_any_session_halts_the_robot(make_client) -> None:
+    client = make_client(robot="server.synthetic_episode:slow_episode")
+    busy = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
+    other = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
+    p = _proposal(client, busy)
+    with ThreadPoolExecutor(1) as pool:
+        fut = pool.submit(
+            client.post, f"/api/sessions/{busy}/proposal/approve",
+            json={"proposal_id": p["proposal_id"]}, headers=AUTH,
+        )
+        for _ in range(200):
+            if client.get(f"/api/sessions/{busy}").json()["status"] == "acting":
+                break
+        assert client.post(f"/api/sessions/{other}/stop").status_code == 200
+        r = fut.result(timeout=30)
+    assert r.status_code == 409
+    s = client.get(f"/api/sessions/{busy}").json()
+    assert s["stopped"] is True and s["n_steps"] == 0 and s["stop_reason"]
+    assert client.get(f"/api/sessions/{other}").json()["stopped"] is True
