@@ -7,7 +7,7 @@ feeds the sampler the simulator's true movement of every born part instead of th
 which shows what perception costs. Tracker figures against the simulator's truth: false and
 missed movement, loss rate and loss durations (the paper's Table I), part purity and drift of
 part centres. Seconds per push split into render / perceive (cloud, segments, SIFT, RANSAC) /
-push (physics) / infer (sampling).
+plan (push planning and reachability of every part) / push (physics) / infer (sampling).
 
 Writes quality.png, tracker.png, results.json and the logs (interaction-log JSON, replayable
 with `nudge segment`) into --out.
@@ -108,7 +108,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         TrackerConfig(radius=args.radius)
     methods = ("gibbs", "pairwise", "rigid", "oracle")
     curves: dict[str, list[list[float]]] = {m: [] for m in methods}
-    stage: dict[str, list[float]] = {"render": [], "perceive": [], "push": [], "infer": []}
+    stage: dict[str, list[float]] = {"render": [], "perceive": [], "plan": [], "push": [],
+                                     "infer": []}
     counts = {"false": 0, "still_seen": 0, "missed": 0, "moved_seen": 0, "lost": 0,
               "tracked": 0, "refused": 0}
     runs: list[int] = []
@@ -145,7 +146,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 known = np.asarray(ep._truth["links"]) >= 0
                 tm[~known] = UNSEEN
                 oracle.append(tm)
-                for k in ("render", "perceive", "push"):
+                for k in ("render", "perceive", "plan", "push"):
                     stage[k].append(ep.timings.get(k, 0.0))
                 old = ~born_now & known
                 seen = old & (o >= 0)

@@ -111,7 +111,9 @@ class SimEpisode:
         for m in members:
             step = max(1, len(m) // 300)
             clouds.append(pts[m[::step]].astype(np.float32))
+        t0 = time.perf_counter()
         reachable = [self._plan(i, None) is not None for i in range(t.n_parts)]
+        self.timings["plan"] = time.perf_counter() - t0
         return {"centres": t.centres.tolist(), "normals": t.normals.tolist(),
                 "reachable": reachable, "clouds": clouds}
 

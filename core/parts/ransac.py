@@ -98,7 +98,9 @@ def ransac_rigid(
         return None
     # The 100 minimal fits are done as one batch: the same result as a loop over them, an
     # order of magnitude faster in numpy.
-    idx = np.stack([rng.choice(m, 3, replace=False) for _ in range(int(iterations))])
+    # 3 distinct matches per iteration: the 3 smallest of m uniform keys are a uniform draw
+    # without replacement
+    idx = np.argpartition(rng.random((int(iterations), m)), 2, axis=1)[:, :3]
     A, B = P[idx], Q[idx]  # (I, 3, 3): sample, point, xyz
     area = np.linalg.norm(np.cross(A[:, 1] - A[:, 0], A[:, 2] - A[:, 0]), axis=1)
     ok = area >= 1e-8  # collinear samples define no rotation
