@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from core.recognition import particle_filter as pf
@@ -68,6 +69,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--grasp-jitter", type=float, default=10.0,
                         help="the object is turned in the hand by up to this many degrees (unknown)")
     parser.add_argument("--max-frames", type=int, default=320, help="frames per object when teaching")
+    parser.add_argument("--timing-reps", type=int, default=200,
+                        help="filter steps timed (planning passes: a tenth / a fortieth of it)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="bench-out/recognition", help="plots and raw results")
     parser.add_argument("--cache", default=None, help="learned libraries (default ~/.cache/nudge/recognition)")
@@ -83,6 +86,15 @@ def _check(args: argparse.Namespace) -> list[str]:
     if args.grasp_jitter < 0:
         raise ValueError("--grasp-jitter must be non-negative")
     return methods
+
+
+def _planner(criterion: str) -> PlannerConfig:
+    """The planners as benchmarked: the 9 x 14 raster refined to ~0.5 degrees (3 levels) for
+    the variance criterion; 2 levels (~2 degrees) and 50 sampled observations for the
+    expected entropy, whose passes cost ten times more."""
+    if criterion == "entropy":
+        return PlannerConfig(criterion="entropy", max_levels=2, n_observations=50)
+    return PlannerConfig(criterion=criterion, max_levels=3)  # type: ignore[arg-type]
 
 
 def _observe(robot: InHandRobot, target: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -123,7 +135,8 @@ def _curve(rows: list[list[float]]) -> dict[str, list[float]]:
     return {"mean": a.mean(axis=0).round(4).tolist(), "se": se.round(4).tolist()}
 
 
-def _timings(maps: ViewMaps, pmaps: PlanningMaps, fcfg: pf.FilterConfig, rng: np.random.Generator) -> dict[str, float]:
+def _timings(maps: ViewMaps, pmaps: PlanningMaps, fcfg: pf.FilterConfig, rng: np.random.Generator,
+             reps: int = 200) -> dict[str, float]:
     """Milliseconds: a filter step with 12 objects x 75 particles (maps tiled to 12 objects if
     the set is smaller), and one pass over the 9 x 14 raster per criterion."""
     k = maps.n_objects
@@ -133,24 +146,23 @@ def _timings(maps: ViewMaps, pmaps: PlanningMaps, fcfg: pf.FilterConfig, rng: np
     cfg = pf.FilterConfig(particles_per_object=75, sigma=fcfg.sigma)
     z = m12.features[0, 10, 60]
     state, _ = pf.init(rng, z, m12, cfg)
-    n = 200
+    n = max(1, reps)
     t0 = time.perf_counter()
     for _ in range(n):
         state, _ = pf.step(rng, state, np.array([1.0, -2.0]), z, m12, cfg)
     step_ms = (time.perf_counter() - t0) / n * 1e3
-    pm12 = PlanningMaps(m12)
+    pm12 = PlanningMaps(m12, axes_of=pmaps)
     state12 = state
     cells = RecognitionConfig().region.grid(9, 14)
     current = np.array([45.0, 200.0])
     out = {"filter_step_ms_12x75": round(step_ms, 3)}
-    for crit, reps_ in (("variance", 20), ("entropy", 5)):
+    for crit, reps_ in (("variance", max(1, reps // 10)), ("entropy", max(1, reps // 40))):
         pc = PlannerConfig(criterion=crit)  # type: ignore[arg-type]
         _scores(state12, current, cells, pm12, cfg, pc)
         t0 = time.perf_counter()
         for _ in range(reps_):
             _scores(state12, current, cells, pm12, cfg, pc)
         out[f"planning_pass_ms_{crit}"] = round((time.perf_counter() - t0) / reps_ * 1e3, 2)
-    del pmaps
     return out
 
 
@@ -222,6 +234,13 @@ def _plots(out: Path, curves: dict[str, dict[str, list[float]]], per_object: dic
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     methods = _check(args)
+    # One BLAS/OpenMP thread: the work is many small products, which threads only slow
+    # down (badly so on a busy machine).
+    with threadpool_limits(1):
+        return _run(args, methods)
+
+
+def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
     t_start = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -266,7 +285,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     cfg = RecognitionConfig(
                         filter=pf.FilterConfig(particles_per_object=args.particles, sigma=sigma,
                                                resampling=resampling, region=robot_cfg.region),
-                        planner=PlannerConfig(criterion=crit, max_levels=3),  # type: ignore[arg-type]
+                        planner=_planner(crit),
                         region=robot_cfg.region, max_iterations=args.iterations)
                     rec = Recogniser(maps, cfg, pmaps)
                     r = _trial(robot, rec, i, start, rng, args.iterations)
@@ -283,7 +302,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                             knn_rows[key]["entropy"].append([pf.entropy(x) for x in p])
                     bar.update(1)
         vp_err = viewpoint_errors(robot, np.random.default_rng(trial_seqs[-1]), 200)
-        timings = _timings(maps, pmaps, pf.FilterConfig(sigma=sigma), np.random.default_rng(args.seed))
+        timings = _timings(maps, pmaps, pf.FilterConfig(sigma=sigma), np.random.default_rng(args.seed),
+                           args.timing_reps)
     finally:
         bar.close()
         robot.close()
@@ -338,7 +358,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     config = {"objects": args.objects, "trials": args.trials, "iterations": args.iterations,
               "methods": methods, "particles": args.particles, "grasp_jitter_deg": args.grasp_jitter,
               "max_frames": args.max_frames, "seed": args.seed, "stop_entropy": 0.1,
-              "planner": {"grid": [9, 14], "n_heaviest": 300, "max_levels": 3, "alpha": 1.0, "beta": 0.1},
+              "planner": {"grid": [9, 14], "n_heaviest": 300, "alpha": 1.0, "beta": 0.1,
+                          "max_levels": {"variance": 3, "entropy": 2}, "entropy_observations": 50},
               "renderer": "pybullet TinyRenderer", "image": [robot_cfg.width, robot_cfg.height],
               "library": str(cache), "knn_views_from": knn_source}
     summary = {"experiment": "recognition", "config": config, "curves": curves, "figures": figures,

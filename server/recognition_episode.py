@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from core.recognition import particle_filter as pf
 from core.recognition.background import remove_background
@@ -63,6 +64,9 @@ class RecognitionEpisode:
                  grasp_jitter_deg: float = 10.0, max_frames: int = 320, n_display: int = 600,
                  move_seconds: float = 0.0) -> None:
         set_name, obj = parse_scene(scene)
+        # The episode runs in its own process: one BLAS/OpenMP thread for all its small
+        # products (threads only slow them down, badly so on a busy machine).
+        threadpool_limits(1)
         self.set_name = set_name
         self.scene = f"{set_name}:{obj}" if obj else set_name
         self.seed = int(seed)

@@ -131,7 +131,8 @@ def log_likelihood(z: np.ndarray, objects: np.ndarray, viewpoints: np.ndarray, m
     if z.shape != (maps.dim,):
         raise ValueError(f"observation has shape {z.shape}, the maps expect ({maps.dim},)")
     expected, inside = maps.lookup(objects, viewpoints)
-    d2 = np.sum((expected - z) ** 2, axis=1, dtype=np.float64)
+    diff = expected - z
+    d2 = np.einsum("ij,ij->i", diff, diff).astype(np.float64)
     out2 = (config.outside_sigmas * config.sigma) ** 2
     # Robust: one view never costs a hypothesis more than being outside the learned region.
     # The maps are interpolated from keyframes and are poor in places; without the cap a
@@ -143,7 +144,7 @@ def log_likelihood(z: np.ndarray, objects: np.ndarray, viewpoints: np.ndarray, m
 def object_log_mass(objects: np.ndarray, log_weights: np.ndarray, n_objects: int) -> np.ndarray:
     """log sum_{i: pi_i = k} w_i for every object, (K,); -inf for an object without particles."""
     out = np.full(n_objects, -np.inf)
-    order = np.argsort(objects, kind="stable")
+    order = _grouping(objects)
     obj = objects[order]
     lw = log_weights[order]
     starts = np.flatnonzero(np.r_[True, obj[1:] != obj[:-1]])
@@ -154,6 +155,14 @@ def object_log_mass(objects: np.ndarray, log_weights: np.ndarray, n_objects: int
     with np.errstate(divide="ignore"):
         out[obj[starts]] = shift + np.log(s)
     return out
+
+
+def _grouping(objects: np.ndarray) -> np.ndarray | slice:
+    """An index that groups particles by object: all of them as they are when they are
+    grouped already (the filter keeps them so), else a stable argsort."""
+    if objects.size < 2 or bool(np.all(objects[1:] >= objects[:-1])):
+        return slice(None)
+    return np.argsort(objects, kind="stable")
 
 
 def probabilities(state: FilterState, n_objects: int) -> np.ndarray:
@@ -202,7 +211,7 @@ def resample(rng: np.random.Generator, objects: np.ndarray, viewpoints: np.ndarr
             p_sel = present / present.sum()
         counts += np.bincount(_systematic(rng, np.cumsum(p_sel), rest), minlength=n_objects)
     # Within-object cumulative selection weights laid end to end: object k spans (k, k+1].
-    order = np.argsort(objects, kind="stable")
+    order = _grouping(objects)
     obj = objects[order]
     ls = log_select[order]
     # An object whose particles all have zero weight is re-injected uniformly over them.
@@ -223,7 +232,7 @@ def resample(rng: np.random.Generator, objects: np.ndarray, viewpoints: np.ndarr
     first = np.searchsorted(obj, new_obj, side="left")
     last = np.searchsorted(obj, new_obj, side="right") - 1
     idx = np.clip(idx, first, last)
-    src = order[idx]
+    src = idx if isinstance(order, slice) else order[idx]
     if keep_weights:
         lw = log_weights[src].astype(float)
     else:

@@ -26,6 +26,7 @@ from typing import Literal
 
 import numpy as np
 from scipy.special import logsumexp
+from threadpoolctl import threadpool_limits
 
 from core.recognition.particle_filter import FilterConfig, FilterState, entropy, probabilities
 from core.recognition.view_map import ViewMaps
@@ -79,20 +80,35 @@ class PlanningMaps:
     """View maps projected on their leading principal components, for fast planning.
 
     maps: the library's ViewMaps; n_components: kept dimensions. Only learned cells enter the
-    principal axes.
+    principal axes. axes_of: take the axes of another projection instead (same features).
     """
 
-    def __init__(self, maps: ViewMaps, n_components: int = 32) -> None:
-        flat = maps.features[maps.learned].astype(np.float64)
-        if flat.shape[0] == 0:
-            raise ValueError("the view maps have no learned cell")
-        mean = flat.mean(axis=0)
-        _, _, vt = np.linalg.svd(flat - mean, full_matrices=False)
-        basis = vt[: min(n_components, vt.shape[0])].T  # (D, P)
+    def __init__(self, maps: ViewMaps, n_components: int = 32,
+                 axes_of: PlanningMaps | None = None) -> None:
+        if axes_of is not None:
+            # Reuse another projection's axes (same features), skipping the SVD.
+            mean, basis = axes_of.mean, axes_of.basis
+        else:
+            flat = maps.features[maps.learned]
+            if flat.shape[0] == 0:
+                raise ValueError("the view maps have no learned cell")
+            # The axes of a few thousand evenly spread cells are as good and far cheaper.
+            flat = flat[:: max(1, flat.shape[0] // 4000)].astype(np.float64)
+            mean = flat.mean(axis=0)
+            x = flat - mean
+            # Principal axes from the D x D scatter matrix (eigh), on one thread: a threaded
+            # SVD of a tall matrix is very slow when the cores are busy.
+            with threadpool_limits(1):
+                evals, evecs = np.linalg.eigh(x.T @ x)
+            order = np.argsort(evals)[::-1][: min(n_components, x.shape[1])]
+            basis = evecs[:, order]  # (D, P)
         self.maps = maps
-        self.mean = mean.astype(np.float32)
-        self.basis = basis.astype(np.float32)
-        proj = (maps.features - self.mean) @ self.basis
+        self.mean = np.asarray(mean, np.float32)
+        self.basis = np.asarray(basis, np.float32)
+        d = maps.features.shape[-1]
+        # A 2-D product (one BLAS call), not a broadcast over the leading axes.
+        proj = ((maps.features.reshape(-1, d) - self.mean) @ self.basis).reshape(
+            maps.features.shape[:-1] + (self.basis.shape[1],))
         self.projected = ViewMaps(maps.grid, np.ascontiguousarray(proj, dtype=np.float32), maps.learned)
 
 
