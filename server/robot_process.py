@@ -19,9 +19,11 @@ watcher gets to run.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import importlib
 import itertools
 import multiprocessing as mp
+import os
 import threading
 import time
 import traceback
@@ -64,7 +66,14 @@ def _stop_watcher(stop: Any, holder: dict[str, Any]) -> None:
             time.sleep(0.02)
 
 
+#: the robot process yields the CPU to the server process (rendering and perception are
+#: heavy; the operator's page must stay responsive meanwhile)
+ROBOT_NICE = 5
+
+
 def _child_main(conn: Any, stop: Any) -> None:
+    with contextlib.suppress(OSError, AttributeError):
+        os.nice(ROBOT_NICE)
     holder: dict[str, Any] = {"episode": None}
     threading.Thread(target=_stop_watcher, args=(stop, holder), daemon=True).start()
     while True:

@@ -41,6 +41,7 @@ import asyncio
 import concurrent.futures
 import contextlib
 import logging
+import os
 import secrets
 import time
 from collections.abc import Callable
@@ -72,6 +73,17 @@ RECOGNITION_FACTORIES = {
     "synthetic": "server.synthetic_episode:SyntheticRecognitionEpisode",
 }
 RECOGNITION_FORMAT = "nudge.recognition-record/1"
+
+
+#: the worker processes yield the CPU to the server process (reads and the live stream are
+#: what an operator waits for; a proposal a few ms later is not noticed)
+COMPUTE_NICE = 10
+
+
+def _lower_priority(increment: int) -> None:
+    """Worker-process initializer: lower this process's CPU priority (Unix)."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.nice(increment)
 
 
 class Refused(Exception):
@@ -1085,7 +1097,8 @@ class SessionManager:
                 import multiprocessing as mp
 
                 self._pool = concurrent.futures.ProcessPoolExecutor(
-                    max_workers=1, mp_context=mp.get_context("spawn")
+                    max_workers=1, mp_context=mp.get_context("spawn"), initializer=_lower_priority,
+                    initargs=(COMPUTE_NICE,),
                 )
             try:
                 return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)

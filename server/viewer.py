@@ -28,7 +28,9 @@ Threads, and how work moves between them (nothing is shared without a hand-off):
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -51,6 +53,8 @@ PALETTE = np.array(
     dtype=np.uint8,
 )
 SELECTED = np.array([255, 255, 0], np.uint8)
+#: nice value of the drawing thread (it yields to the thread serving requests)
+DRAW_NICE = 5
 #: where the view sphere of recognition sessions is drawn (metres, robot frame)
 VIEW_SPHERE_CENTRE = (0.0, 0.0, 0.4)
 
@@ -255,6 +259,9 @@ class Viewer:
     # -------------------------------------------------------------- drawing thread
 
     def _draw_loop(self) -> None:
+        # On Linux a thread has its own nice value: drawing yields the CPU to uvicorn's loop.
+        with contextlib.suppress(OSError, AttributeError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), DRAW_NICE)
         next_cycle = time.monotonic() + self.cycle_s
         while not self._closing.is_set():
             woke = self._dirty.wait(max(0.0, next_cycle - time.monotonic()))
