@@ -183,6 +183,8 @@ function renderSession(s) {
     return;
   }
   $("step-count").textContent = String(s.n_steps);
+  const opt = [...$("session-select").options].find((o) => o.value === s.id);
+  if (opt) opt.textContent = `${s.kind} ${s.id} (${s.n_steps} steps)`;
   $("part-count").textContent = String(s.n_parts);
   let text = `${s.status}`;
   if (s.stopped) text = `STOPPED (${s.stop_reason || "stop"})`;
