@@ -105,3 +105,39 @@ def test_serve_refuses_bad_flags_with_status_2(tmp_path: Path) -> None:
     assert out.returncode == 2
     assert out.stderr.count("\n") == 1 and "port" in out.stderr
     assert not (tmp_path / "x.db").exists()
+
+
+def test_serve_defaults_print_the_url_and_serve_the_page(tmp_path: Path, servers: list) -> None:
+    """`nudge serve` with the default robot (sim) and the 3-D view: the page answers at once
+    (the robot starts only when a session needs it)."""
+    port, vport = free_port(), free_port()
+    env = {**os.environ, "XDG_DATA_HOME": str(tmp_path / "data")}
+    env.pop("NUDGE_OPERATOR_TOKEN", None)
+    proc = subprocess.Popen(
+        [*NUDGE, "serve", "--port", str(port), "--viser-port", str(vport)],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )
+    servers.append(proc)
+    first = proc.stderr.readline()
+    assert first.strip() == f"Nudge dashboard: http://127.0.0.1:{port}/"
+    lines = [proc.stderr.readline() for _ in range(3)]
+    assert lines[0].strip() == f"3-D view: http://127.0.0.1:{vport}/"
+    assert str(tmp_path / "data" / "nudge" / "nudge.sqlite3") in lines[1]
+    token = lines[2].split("operator token:")[1].strip()
+    assert len(token) >= 16
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            r = httpx.get(f"http://127.0.0.1:{port}/", timeout=2)
+            break
+        except httpx.HTTPError:
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+    assert r.status_code == 200 and "<title>Nudge</title>" in r.text
+    assert httpx.get(f"http://127.0.0.1:{port}/static/app.js").status_code == 200
+    cfg = httpx.get(f"http://127.0.0.1:{port}/api/config").json()
+    assert cfg["robot"] == "sim" and cfg["viser_url"] == f"http://127.0.0.1:{vport}/"
+    assert httpx.get(f"http://127.0.0.1:{vport}/", timeout=10).status_code == 200
+    # the generated token is the one that works
+    r = httpx.post(f"http://127.0.0.1:{port}/api/sessions", json={}, headers={"Authorization": f"Bearer {token}"})
+    assert r.status_code == 201
