@@ -1,0 +1,30 @@
+"""A segmentation session on the pybullet robot, through the service: the robot process
+renders, the tracker cuts parts, the sampler proposes, an approval pushes and is stored."""
+
+from __future__ import annotations
+
+AUTH = {"Authorization": "Bearer test-operator-token"}
+
+
+def test_sim_session_proposes_and_pushes(make_client) -> None:
+    client = make_client(robot="sim", samples=60)
+    sid = client.post("/api/sessions", json={"seed": 0}, headers=AUTH).json()["id"]
+    r = client.get(f"/api/sessions/{sid}/proposal")
+    assert r.status_code == 200, r.text
+    p = r.json()
+    s = client.get(f"/api/sessions/{sid}").json()
+    assert s["robot_started"] and s["n_parts"] > 3 and s["error"] is None
+    parts = client.get(f"/api/sessions/{sid}/parts").json()["parts"]
+    target = next(q for q in parts if q["id"] == p["target"]["part"])
+    assert target["reachable"] and target["normal"] is not None
+    r = client.post(f"/api/sessions/{sid}/proposal/approve", json={"proposal_id": p["proposal_id"]}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    step = r.json()["step"]
+    assert step["action"] == p["target"]["part"] and r.json()["session"]["n_steps"] == 1
+    assert len(step["observed"]) == r.json()["session"]["n_parts"]
+    log = client.get(f"/api/sessions/{sid}/log").json()
+    assert log["steps"][0]["action"] == p["target"]["part"]
+    # the simulator's labels make quality computable
+    assert client.post(f"/api/sessions/{sid}/ground-truth/from-scene", headers=AUTH).status_code == 200
+    q = client.get(f"/api/sessions/{sid}/quality").json()
+    assert q["steps"] == [0, 1] and all(v is not None for v in q["fowlkes_mallows"])
