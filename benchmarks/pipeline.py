@@ -45,12 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _log(n: int, actions: list[int], rows: list[np.ndarray], born: np.ndarray,
-         positions: np.ndarray, gt: list[int], prov: dict[str, Any]) -> InteractionLog:
+         positions: np.ndarray, gt: list[int | None], prov: dict[str, Any]) -> InteractionLog:
     obs = np.full((len(rows), n), UNSEEN, np.int8)
     for t, r in enumerate(rows):
         obs[t, : len(r)] = r
     return InteractionLog(n, np.asarray(actions, np.int64), obs, positions=positions, born=born,
-                          ground_truth=tuple(g if g >= 0 else None for g in gt),
+                          ground_truth=tuple(gt),
                           provenance=prov)
 
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from core.parts.cloud import View
-from core.parts.push_planning import PushPlan, plan_push
+from core.parts.push_planning import PushPlan, obstacle_tree, plan_push
 from core.parts.tracker import PartTracker, StepResult, TrackerConfig
 from core.parts.truth import anchor_points, part_links, true_positions
 from robots.config import RobotConfig
@@ -112,7 +112,9 @@ class SimEpisode:
             step = max(1, len(m) // 300)
             clouds.append(pts[m[::step]].astype(np.float32))
         t0 = time.perf_counter()
-        reachable = [self._plan(i, None) is not None for i in range(t.n_parts)]
+        obstacles = obstacle_tree(pts, self.robot.config.table_height)
+        reachable = [self._plan(i, None, obstacles=obstacles) is not None
+                     for i in range(t.n_parts)]
         self.timings["plan"] = time.perf_counter() - t0
         return {"centres": t.centres.tolist(), "normals": t.normals.tolist(),
                 "reachable": reachable, "clouds": clouds}
@@ -144,10 +146,10 @@ class SimEpisode:
         out["observed"] = [-1] * len(out["observed"])
         return out
 
-    def ground_truth(self) -> list[int]:
+    def ground_truth(self) -> list[int | None]:
         """Object (index into the scene's objects) of every part: the majority over its
-        points when it was born (evaluation only)."""
-        return [int(x) for x in self._truth["objects"]]
+        points when it was born; None where no point was labelled (evaluation only)."""
+        return [int(x) if x >= 0 else None for x in self._truth["objects"]]
 
     def save_scene(self) -> dict[str, Any]:
         """JSON-ready state: the robot's scene, the tracker and its random stream, and where
@@ -184,8 +186,8 @@ class SimEpisode:
         self.timings["render"] = time.perf_counter() - t0
         return obs
 
-    def _plan(self, part: int, direction: list[float] | None, strict: bool = False
-              ) -> PushPlan | None:
+    def _plan(self, part: int, direction: list[float] | None, strict: bool = False,
+              obstacles: Any = None) -> PushPlan | None:
         t = self.tracker
         cloud = t.last.cloud.points if t.last is not None else np.zeros((0, 3))
         try:
@@ -193,7 +195,8 @@ class SimEpisode:
                              direction=None if direction is None else np.asarray(direction, float),
                              push_distance=self.robot.config.push_distance,
                              rod_radius=self.robot.config.rod_radius,
-                             table_height=self.robot.config.table_height)
+                             table_height=self.robot.config.table_height,
+                             obstacles=obstacles)
         except ValueError:
             if strict:
                 raise

@@ -42,12 +42,13 @@ def plan_push(
     height: tuple[float, float] = (0.015, 0.04),
     table_height: float = 0.0,
     max_walk: float = 0.35,
+    obstacles: cKDTree | None = None,
 ) -> PushPlan:
     """A push of the part at `centre` (3,) with surface `normal` (3,), given the scene's
     (M, 3) cloud (robot frame, metres). `direction` overrides the push direction (unit,
     table plane). The rod tip runs at half the centre's height above the table, within
-    `height`. ValueError if no free start is found within `max_walk` or the direction is
-    vertical."""
+    `height`. `obstacles` may give `obstacle_tree(cloud_points)` built once for many parts.
+    ValueError if no free start is found within `max_walk` or the direction is vertical."""
     centre = np.asarray(centre, float)
     pts = np.asarray(cloud_points, float).reshape(-1, 3)
     if direction is not None:
@@ -65,35 +66,43 @@ def plan_push(
                 d = np.array([1.0, 0.0, 0.0])
     d /= np.linalg.norm(d)
     z = table_height + float(np.clip(0.5 * (centre[2] - table_height), *height))
-    above = pts[pts[:, 2] > table_height + 0.004]
-    xy = above[:, :2]
     reach = rod_radius + clearance
-
-    tree = cKDTree(xy) if len(xy) else None
+    tree = obstacles if obstacles is not None else obstacle_tree(pts, table_height)
     steps = np.arange(0.0, max_walk + 1e-9, 0.005)
 
-    def walk(u: np.ndarray) -> float:
-        """How far back from the centre against u the rod's column is first free (inf if
-        never within max_walk)."""
-        if tree is None:
-            return 0.0
-        dist, _ = tree.query(centre[:2] - steps[:, None] * u[:2])
-        free = np.flatnonzero(dist > reach)
-        return float(steps[free[0]]) if len(free) else float("inf")
+    def walk(us: np.ndarray) -> np.ndarray:
+        """(K,) how far back from the centre against each of the (K, 3) directions the rod's
+        column is first free (inf if not within max_walk)."""
+        if tree.n == 0:
+            return np.zeros(len(us))
+        q = centre[None, None, :2] - steps[None, :, None] * us[:, None, :2]
+        dist, _ = tree.query(q.reshape(-1, 2), distance_upper_bound=1.01 * reach)
+        free = dist.reshape(len(us), len(steps)) > reach
+        first = np.argmax(free, axis=1)
+        return np.where(free.any(axis=1), steps[first], np.inf)
 
-    s_d = walk(d)
     if direction is None:
         # A part behind another object cannot be pushed from that side: the rod would push
         # the object in front. Of the normal direction and eight others, take the one with
         # the shortest way out to free space (the normal's if it is within 2 cm of it).
         angles = np.deg2rad(np.arange(0, 360, 45))
-        others = [np.array([np.cos(a), np.sin(a), 0.0]) for a in angles]
-        walks = [walk(u) for u in others]
-        k = int(np.argmin(walks))
+        us = np.r_[d[None], np.c_[np.cos(angles), np.sin(angles), np.zeros(8)]]
+        walks = walk(us)
+        s_d = float(walks[0])
+        k = 1 + int(np.argmin(walks[1:]))
         if walks[k] + 0.02 < s_d:
-            d, s_d = others[k], walks[k]
+            d, s_d = us[k], float(walks[k])
+    else:
+        s_d = float(walk(d[None])[0])
     if not np.isfinite(s_d):
         raise ValueError("no free place to start the push from")
     start = np.r_[centre[:2] - (s_d + gap) * d[:2], z]
     # the rod meets the surface after the gap and the clearance, then pushes push_distance
     return PushPlan(start, d, float(gap + clearance + push_distance))
+
+
+def obstacle_tree(cloud_points: np.ndarray, table_height: float = 0.0) -> cKDTree:
+    """KD-tree of the table-plane (x, y) of the cloud points above the table: what the rod's
+    column must keep clear of."""
+    pts = np.asarray(cloud_points, float).reshape(-1, 3)
+    return cKDTree(pts[pts[:, 2] > table_height + 0.004][:, :2])

@@ -36,7 +36,8 @@ def test_protocol_round(episode: SimEpisode) -> None:
     assert set(out["observed"]) <= {-1, 0, 1}
     assert out["observed"][part] in (-1, 1)  # the pushed part moved unless lost
     gt = episode.ground_truth()
-    assert len(gt) == out["n_parts"] and set(gt) <= {-1, 0, 1, 2, 3}
+    assert len(gt) == out["n_parts"] and set(gt) <= {None, 0, 1, 2, 3}
+    assert sum(g is not None for g in gt) >= 0.9 * len(gt)
     json.dumps(episode.save_scene())
 
 
