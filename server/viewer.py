@@ -173,6 +173,7 @@ class Viewer:
         self._offsets: np.ndarray = np.zeros(1, np.int64)
         self._handles: list[Any] = []
         self._particle_clouds: list[Any] = []
+        self._framed: str | None = None  # the session the camera was last aimed at
         self._sample = 0
         self.updates = 0  # scene updates sent (for the benchmark)
 
@@ -304,7 +305,24 @@ class Viewer:
         self._draw_cameras(snap)
         self._draw_particles(snap)
 
+    def _frame_scene(self, snap: Snapshot, old: Snapshot | None) -> None:
+        """Aim the camera at the parts: for pages opened from now on, and, when the view
+        switches to another session, for the pages open now (not on every redraw: an
+        operator who turned the view keeps it)."""
+        if len(snap.centres) == 0:
+            return
+        centre = tuple(float(x) for x in np.mean(snap.centres, axis=0))
+        eye = (centre[0] + 0.45, centre[1] - 0.6, centre[2] + 0.5)
+        self.server.initial_camera.look_at = centre
+        self.server.initial_camera.position = eye
+        if self._framed != snap.session_id:
+            self._framed = snap.session_id
+            for client in self.server.get_clients().values():
+                client.camera.position = eye
+                client.camera.look_at = centre
+
     def _draw_geometry(self, snap: Snapshot) -> None:
+        self._frame_scene(snap, self._drawn)
         scene = self.server.scene
         for h in self._handles:
             h.remove()
