@@ -158,7 +158,8 @@ def _timings(maps: ViewMaps, pmaps: PlanningMaps, fcfg: pf.FilterConfig, rng: np
     out = {"filter_step_ms_12x75": round(step_ms, 3)}
     for crit, reps_ in (("variance", max(1, reps // 10)), ("entropy", max(1, reps // 40))):
         pc = PlannerConfig(criterion=crit)  # type: ignore[arg-type]
-        _scores(state12, current, cells, pm12, cfg, pc)
+        if reps_ > 1:  # warm up (allocations, caches) unless this is a smoke run
+            _scores(state12, current, cells, pm12, cfg, pc)
         t0 = time.perf_counter()
         for _ in range(reps_):
             _scores(state12, current, cells, pm12, cfg, pc)

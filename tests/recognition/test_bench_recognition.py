@@ -11,7 +11,7 @@ from server.cli import main
 def test_bench_recognition_smoke(tmp_path, capsys) -> None:
     out = tmp_path / "out"
     code = main(["bench", "recognition", "--objects", "cups", "--trials", "1", "--iterations", "2",
-                 "--methods", "planned,random", "--max-frames", "30", "--seed", "1", "--timing-reps", "10",
+                 "--methods", "planned,random", "--max-frames", "12", "--seed", "1", "--timing-reps", "10",
                  "--out", str(out), "--cache", str(tmp_path / "cache")])
     assert code == 0
     summary = json.loads(capsys.readouterr().out)

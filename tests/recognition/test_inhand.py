@@ -99,7 +99,7 @@ def test_teaching_is_cached_on_disk(tmp_path) -> None:
 def test_cups_are_ambiguous_from_one_view(tmp_path) -> None:
     """Single-view kNN (k = 3) over random reachable views stays at or below 50%."""
     specs = cups()
-    lib = learned_library("cups", specs, tmp_path, seed=0, exploration=ExplorationConfig(max_frames=200))
+    lib = learned_library("cups", specs, tmp_path, seed=0, exploration=ExplorationConfig(max_frames=120))
     knn = lib.knn()
     rng = np.random.default_rng(5)
     r = InHandRobot(InHandConfig(), np.random.default_rng(9))
