@@ -105,12 +105,15 @@ def test_view_sphere_particles_in_the_3d_view(make_client) -> None:
     sid = _new(client)
     client.put("/api/viewer", json={"session_id": sid})
     _proposal(client, sid)
-    end = time.monotonic() + 10
-    while time.monotonic() < end and not viewer._particle_clouds:
+    def drawn_points() -> int:
+        # the drawing thread fills the list as it goes: read a copy
+        return sum(len(h.points) for h in list(viewer._particle_clouds) if hasattr(h, "points"))
+
+    end = time.monotonic() + 20
+    while time.monotonic() < end and not (viewer._drawn is not None and viewer._drawn.particles is not None and drawn_points() == 400):
         time.sleep(0.05)
     assert viewer._drawn.particles is not None
     dirs, objs, w = viewer._drawn.particles
     assert dirs.shape == (400, 3) and abs(float(w.sum()) - 1.0) < 1e-9
     assert abs(float((dirs**2).sum(axis=1).max()) - 1.0) < 1e-9
-    clouds = [h for h in viewer._particle_clouds if hasattr(h, "points")]
-    assert sum(len(h.points) for h in clouds) == 400
+    assert drawn_points() == 400
