@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 from fastapi.testclient import TestClient
@@ -215,14 +216,17 @@ def test_auto_mode_acts_only_while_a_page_is_connected(client: TestClient, sessi
                 if steps == 2:
                     break
         assert steps == 2
-    # the page went: the session pauses
-    for _ in range(100):
+    # the page went: the session pauses (a push already under way may still finish)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
         s = client.get(f"/api/sessions/{sid}").json()
-        if s["mode"] == "paused":
+        if s["mode"] == "paused" and s["status"] != "acting":
             break
+        time.sleep(0.05)
     assert s["mode"] == "paused" and s["operator_pages"] == 0
     n = s["n_steps"]
     assert n >= 2
+    time.sleep(0.5)
     assert client.get(f"/api/sessions/{sid}").json()["n_steps"] == n
 
 
@@ -260,9 +264,11 @@ def test_stop_halts_the_push_under_way(make_client) -> None:
             client.post, f"/api/sessions/{sid}/proposal/approve",
             json={"proposal_id": p["proposal_id"]}, headers=AUTH,
         )
-        for _ in range(200):
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
             if client.get(f"/api/sessions/{sid}").json()["status"] == "acting":
                 break
+            time.sleep(0.01)
         assert client.post(f"/api/sessions/{sid}/stop").status_code == 200
         r = fut.result(timeout=30)
     assert r.status_code == 409 and "stop" in r.json()["detail"]
@@ -427,9 +433,11 @@ def test_stop_on_any_session_halts_the_robot(make_client) -> None:
             client.post, f"/api/sessions/{busy}/proposal/approve",
             json={"proposal_id": p["proposal_id"]}, headers=AUTH,
         )
-        for _ in range(200):
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
             if client.get(f"/api/sessions/{busy}").json()["status"] == "acting":
                 break
+            time.sleep(0.01)
         assert client.post(f"/api/sessions/{other}/stop").status_code == 200
         r = fut.result(timeout=30)
     assert r.status_code == 409
