@@ -78,12 +78,13 @@ def _decode_viser(frame: bytes) -> tuple[list[dict[str, Any]], list[int]]:
     return list(body["messages"]), list(body.get("binaryBufferLengths", ()))
 
 
-def _colours_points(m: dict[str, Any], lengths: list[int]) -> int:
-    """Points whose colours a point-cloud message carries (0 if it carries none)."""
+def _cloud_points(m: dict[str, Any], lengths: list[int]) -> int:
+    """Points whose positions or colours a point-cloud message carries (0: neither)."""
     props = m.get("props") if m.get("type") == "PointCloudMessage" else m.get("updates")
-    ref = (props or {}).get("colors")
-    if isinstance(ref, dict) and "__binary_index" in ref and ref["__binary_index"] < len(lengths):
-        return lengths[ref["__binary_index"]] // 3
+    for key, bytes_per_point in (("colors", 3), ("points", 6)):  # uint8 RGB; float16 xyz
+        ref = (props or {}).get(key)
+        if isinstance(ref, dict) and "__binary_index" in ref and ref["__binary_index"] < len(lengths):
+            return lengths[ref["__binary_index"]] // bytes_per_point
     return 0
 
 
@@ -123,7 +124,7 @@ async def _measure(base: str, viser_port: int, sid: str, args: argparse.Namespac
                 for m in messages:
                     if m.get("name") != "/parts/cloud":
                         continue
-                    n = _colours_points(m, lengths)
+                    n = _cloud_points(m, lengths)
                     if n:
                         points["n"] = n
                         updates.append(time.perf_counter())

@@ -211,8 +211,11 @@ def narrow_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:
 
 
 def dense_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:
-    """A synthetic scene of 20 parts x 1000 points = 20k points (the 3-D stream benchmark)."""
-    return SyntheticEpisode(scene, seed, parts_per_object=5, n_hidden=0, points_per_part=1000)
+    """A synthetic scene of 20 parts x 1000 points = 20k points (the 3-D stream benchmark).
+    The tracker misses many parts and objects often touch, so the posterior stays uncertain
+    and the view's sample colouring keeps changing (an unchanged colouring is not re-sent)."""
+    return SyntheticEpisode(scene, seed, parts_per_object=5, n_hidden=0, points_per_part=1000,
+                            p_miss=0.35, p_contact=0.35)
 
 
 class SyntheticRecognitionEpisode:

@@ -194,8 +194,7 @@ class Viewer:
         self.server.initial_camera.position = (0.55, -0.75, 0.6)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
-        self.server.scene.add_frame("/robot", axes_length=0.1, axes_radius=0.004)
-        self.server.scene.add_grid("/table", width=1.2, height=1.2, cell_size=0.1, position=(0, 0, 0))
+        self._draw_base()
         gui = self.server.gui.add_dropdown(
             "colouring", ("samples", "consensus", "uncertainty"), initial_value=self.colouring
         )
@@ -289,6 +288,8 @@ class Viewer:
             if old is not None:
                 scene.reset()
                 self._cloud, self._handles, self._drawn = None, [], None
+                self._particle_clouds = []
+                self._draw_base()
             return
         same_geometry = (
             old is not None
@@ -298,7 +299,15 @@ class Viewer:
             and len(old.centres) == len(snap.centres)
         )
         if not same_geometry:
-            self._draw_geometry(snap)
+            same_parts = (
+                old is not None
+                and old.session_id == snap.session_id
+                and len(old.centres) == len(snap.centres) == len(self._handles)
+            )
+            if same_parts:
+                self._move_geometry(snap)  # after a push: move what moved, rebuild nothing
+            else:
+                self._draw_geometry(snap)
         self._drawn = snap
         self._recolour(snap)
         self._draw_arrows(snap)
@@ -320,6 +329,31 @@ class Viewer:
             for client in self.server.get_clients().values():
                 client.camera.position = eye
                 client.camera.look_at = centre
+
+    def _draw_base(self) -> None:
+        """The robot's base frame and the table grid (robot frame, metres)."""
+        self.server.scene.add_frame("/robot", axes_length=0.1, axes_radius=0.004)
+        self.server.scene.add_grid("/table", width=1.2, height=1.2, cell_size=0.1, position=(0, 0, 0))
+
+    def _move_geometry(self, snap: Snapshot) -> None:
+        """Same parts, new poses: update the cloud's points and the handles' positions (a
+        few messages instead of removing and re-adding every node)."""
+        for h, c in zip(self._handles, snap.centres, strict=True):
+            if np.linalg.norm(np.asarray(h.position) - c) > 1e-3:
+                h.position = tuple(float(x) for x in c)
+        sizes = np.array([len(c) for c in snap.clouds], np.int64)
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        if not snap.clouds:
+            return
+        points = np.concatenate(snap.clouds, axis=0)
+        if self._cloud is not None and np.array_equal(offsets, self._offsets):
+            self._cloud.points = points
+        else:
+            self._offsets = offsets
+            self._cloud = self.server.scene.add_point_cloud(
+                "/parts/cloud", points=points, colors=np.zeros((len(points), 3), np.uint8),
+                point_size=0.006, point_shape="circle",
+            )
 
     def _draw_geometry(self, snap: Snapshot) -> None:
         self._frame_scene(snap, self._drawn)
