@@ -28,7 +28,7 @@ from core.parts.push_planning import PushPlan, obstacle_tree, plan_push
 from core.parts.tracker import PartTracker, StepResult, TrackerConfig
 from core.parts.truth import anchor_points, part_links, true_positions
 from robots.config import RobotConfig
-from robots.protocol import Observation
+from robots.protocol import Observation, Robot
 from robots.recording import Recorder
 from robots.scene import SCENES
 from robots.sim import PybulletRobot
@@ -43,51 +43,51 @@ def views_of(obs: Observation) -> list[View]:
                  None if f.self_mask is None else ~f.self_mask, f.labels) for f in obs.frames]
 
 
-class SimEpisode:
-    """A seeded pybullet scene cut into tracked parts.
+class RobotEpisode:
+    """A segmentation episode on any `robots.protocol.Robot`: its observations cut into
+    tracked parts, pushes planned from the parts' normals.
+
+    A real robot driver plugs in here: `RobotEpisode(driver, seed=...)`. What only a
+    simulator has is used when present and skipped otherwise: `reset()` (rebuild the scene),
+    `save_state()` / `restore_state()`, `operator_move()`, ground-truth labels and link poses
+    in the observation (without them `ground_truth()` is all None).
 
     Args:
-        scene: a scene name of `robots.scene.SCENES` (default "cluster4").
-        seed: root seed.
-        radius: part radius, metres.
-        tracker: full tracker settings (overrides `radius`).
-        robot_config: robot settings (default: `RobotConfig` with a 320 x 240 camera).
+        robot: the robot. scene: the scene's name (for provenance). seed: root seed.
+        radius: part radius, metres. tracker: full tracker settings (overrides `radius`).
         recording_dir: folder for the raw recording, or None (default: the environment
             variable NUDGE_RECORDINGS_DIR, else no recording).
     """
 
-    def __init__(self, scene: str | None = None, seed: int = 0, *, radius: float = 0.06,
-                 tracker: TrackerConfig | None = None, robot_config: RobotConfig | None = None,
-                 recording_dir: str | Path | None = None, **_ignored: Any) -> None:
-        name = scene or "cluster4"
-        if name not in SCENES:
-            raise ValueError(f"unknown scene {name!r}; known: {', '.join(SCENES)}")
-        self.scene = name
+    def __init__(self, robot: Robot, scene: str = "real", seed: int = 0, *,
+                 radius: float = 0.06, tracker: TrackerConfig | None = None,
+                 recording_dir: str | Path | None = None) -> None:
+        self.robot = robot
+        self.scene = scene
         self.seed = int(seed)
-        cfg = robot_config or RobotConfig().with_camera(**DEFAULT_CAMERA)
         self.tracker_config = tracker or TrackerConfig(radius=radius,
-                                                       table_height=cfg.table_height)
-        scene_seq, track_seq = np.random.SeedSequence(self.seed).spawn(2)
-        self._track_seq = track_seq
-        self.robot = PybulletRobot(cfg, name, seed=int(scene_seq.generate_state(1)[0]))
+                                                       table_height=robot.config.table_height)
+        self._track_seq = np.random.SeedSequence(self.seed).spawn(2)[1]
         self.tracker = PartTracker(self.tracker_config)
-        self._rng = np.random.default_rng(track_seq)
+        self._rng = np.random.default_rng(self._track_seq)
         rec = recording_dir or os.environ.get("NUDGE_RECORDINGS_DIR")
         self.recorder = Recorder(rec, self._meta()) if rec else None
         self.timings: dict[str, float] = {}
         self._truth: dict[str, Any] = {}
+        self.true_moved = np.zeros(0, bool)
         self.last_step: StepResult | None = None
 
     def _meta(self) -> dict[str, Any]:
         return {"scene": self.scene, "seed": self.seed,
                 "tracker": self.tracker_config.to_dict(),
-                "robot": self.robot.config.to_dict() if hasattr(self, "robot") else None}
+                "robot": self.robot.config.to_dict()}
 
     # ------------------------------------------------------------------ protocol
 
     def reset(self) -> dict[str, Any]:
-        """Rebuild the scene from the seed, observe, cut into parts."""
-        self.robot.reset()
+        """Rebuild the scene from the seed (simulator), observe, cut into parts."""
+        if hasattr(self.robot, "reset"):
+            self.robot.reset()
         self.tracker = PartTracker(self.tracker_config)
         self._rng = np.random.default_rng(self._track_seq)
         if self.recorder is not None:
@@ -141,7 +141,8 @@ class SimEpisode:
     def rescan(self) -> dict[str, Any]:
         """The scene was changed by hand: in simulation the scene's next scripted operator
         move (if any) is applied; then observe and re-find the parts, logging no push."""
-        self.robot.operator_move()
+        if hasattr(self.robot, "operator_move"):
+            self.robot.operator_move()
         out = self._after(None, None, pushed=False)
         out["observed"] = [-1] * len(out["observed"])
         return out
@@ -154,13 +155,17 @@ class SimEpisode:
     def save_scene(self) -> dict[str, Any]:
         """JSON-ready state: the robot's scene, the tracker and its random stream, and where
         the recording stands."""
-        return {"robot": self.robot.save_state(), "tracker": self.tracker.save(),
+        robot_state = self.robot.save_state() if hasattr(self.robot, "save_state") else None
+        return {"robot": robot_state, "tracker": self.tracker.save(),
                 "recording": None if self.recorder is None else self.recorder.position(),
                 "rng": self._rng.bit_generator.state,
                 "truth": {k: np.asarray(v).tolist() for k, v in self._truth.items()}}
 
     def restore_scene(self, state: dict[str, Any]) -> None:
-        self.robot.restore_state(state["robot"])
+        """Restore a `save_scene` state (a real robot's scene is wherever it is: only the
+        tracker is restored)."""
+        if state.get("robot") is not None and hasattr(self.robot, "restore_state"):
+            self.robot.restore_state(state["robot"])
         self.tracker = PartTracker.load(state["tracker"])
         self._rng.bit_generator.state = state["rng"]
         self._truth = {k: np.asarray(v) for k, v in state["truth"].items()}
@@ -176,7 +181,9 @@ class SimEpisode:
         self.robot.reset_stop()
 
     def close(self) -> None:
-        self.robot.close()
+        close = getattr(self.robot, "close", None)
+        if close is not None:
+            close()
 
     # ------------------------------------------------------------------ helpers
 
@@ -232,15 +239,31 @@ class SimEpisode:
     # Ground truth (evaluation only): each part's link at birth, its anchor on that link, and
     # the link poses of the previous observation, for the true movement of every part.
 
+    def _has_truth(self, obs: Observation) -> bool:
+        return (obs.link_poses is not None and obs.link_object is not None
+                and all(f.labels is not None for f in obs.frames))
+
     def _truth_init(self, obs: Observation) -> None:
+        if not self._has_truth(obs):
+            n = self.tracker.n_parts
+            self._truth = {"links": np.full(n, -1), "objects": np.full(n, -1),
+                           "purity": np.full(n, np.nan)}
+            return
         p = self.tracker.last
-        links, objs, purity = part_links(p.members, p.cloud.labels, self.robot.link_object)
+        links, objs, purity = part_links(p.members, p.cloud.labels, obs.link_object)
         self._truth = {"links": links, "objects": objs, "purity": purity,
+                       "link_object": obs.link_object,
                        "anchors": anchor_points(self.tracker.centres, links, obs.link_poses),
                        "link_poses": obs.link_poses}
 
     def _truth_update(self, obs: Observation, res: StepResult) -> None:
         tr = self._truth
+        if "anchors" not in tr:
+            pad = np.full(res.n_new, -1)
+            tr["links"], tr["objects"] = np.r_[tr["links"], pad], np.r_[tr["objects"], pad]
+            tr["purity"] = np.r_[tr["purity"], np.full(res.n_new, np.nan)]
+            self.true_moved = np.zeros(self.tracker.n_parts, bool)
+            return
         n_old = len(tr["links"])
         before = true_positions(tr["anchors"], tr["links"], tr["link_poses"])
         after = true_positions(tr["anchors"], tr["links"], obs.link_poses)
@@ -250,7 +273,7 @@ class SimEpisode:
         self.true_moved[np.r_[tr["links"] < 0, np.ones(res.n_new, bool)]] = False
         if res.n_new:
             p = self.tracker.last
-            l2, o2, p2 = part_links(p.members[n_old:], p.cloud.labels, self.robot.link_object)
+            l2, o2, p2 = part_links(p.members[n_old:], p.cloud.labels, obs.link_object)
             tr["links"] = np.r_[tr["links"], l2]
             tr["objects"] = np.r_[tr["objects"], o2]
             tr["purity"] = np.r_[tr["purity"], p2]
@@ -263,10 +286,37 @@ class SimEpisode:
         where its anchor really is (metres; NaN where unknown)."""
         tr = self._truth
         p = self.tracker.last
-        _, _, purity_now = part_links(p.members, p.cloud.labels, self.robot.link_object)
+        if "anchors" not in tr:
+            nan = np.full(self.tracker.n_parts, np.nan)
+            return {"objects": tr["objects"], "purity": nan, "drift": nan}
+        _, _, purity_now = part_links(p.members, p.cloud.labels, tr["link_object"])
         true_pos = true_positions(tr["anchors"], tr["links"], tr["link_poses"])
         drift = np.linalg.norm(true_pos - self.tracker.centres, axis=1)
         return {"objects": tr["objects"], "purity": purity_now, "drift": drift}
+
+
+class SimEpisode(RobotEpisode):
+    """A seeded pybullet scene (`robots.sim.PybulletRobot`) cut into tracked parts.
+
+    Args:
+        scene: a scene name of `robots.scene.SCENES` (default "cluster4").
+        seed: root seed, split into the scene's and the tracker's streams.
+        radius, tracker, recording_dir: as `RobotEpisode`.
+        robot_config: robot settings (default: `RobotConfig` with a 320 x 240 camera).
+    Other keywords (those of `SyntheticEpisode`) are accepted and ignored.
+    """
+
+    def __init__(self, scene: str | None = None, seed: int = 0, *, radius: float = 0.06,
+                 tracker: TrackerConfig | None = None, robot_config: RobotConfig | None = None,
+                 recording_dir: str | Path | None = None, **_ignored: Any) -> None:
+        name = scene or "cluster4"
+        if name not in SCENES:
+            raise ValueError(f"unknown scene {name!r}; known: {', '.join(SCENES)}")
+        cfg = robot_config or RobotConfig().with_camera(**DEFAULT_CAMERA)
+        scene_seq = np.random.SeedSequence(int(seed)).spawn(2)[0]
+        robot = PybulletRobot(cfg, name, seed=int(scene_seq.generate_state(1)[0]))
+        super().__init__(robot, name, seed, radius=radius, tracker=tracker,
+                         recording_dir=recording_dir)
 
 
 def make_sim_episode(**kw: Any) -> SimEpisode:

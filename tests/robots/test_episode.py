@@ -89,3 +89,55 @@ def test_reperceive_recording(episode: SimEpisode, tmp_path, capsys) -> None:
     assert main(["reperceive", str(tmp_path)]) == 2
     assert main(["reperceive", str(episode.rec_dir), "--radius", "-1"]) == 2
     assert "error" in capsys.readouterr().err
+
+
+class _ProtocolOnly:
+    """The simulator seen through the Robot protocol alone, as a real driver would be: no
+    reset, no saved state, no labels or link poses."""
+
+    def __init__(self, robot) -> None:
+        self._r = robot
+
+    config = property(lambda self: self._r.config)
+    workspace = property(lambda self: self._r.workspace)
+
+    def observe(self, views=None):
+        from dataclasses import replace
+
+        obs = self._r.observe(views)
+        frames = tuple(replace(f, labels=None) for f in obs.frames)
+        return replace(obs, frames=frames, link_poses=None, link_object=None,
+                       object_names=None)
+
+    def push(self, start, direction, distance=None):
+        return self._r.push(start, direction, distance)
+
+    def stop(self) -> None:
+        self._r.stop()
+
+    def reset_stop(self) -> None:
+        self._r.reset_stop()
+
+    def state(self):
+        return self._r.state()
+
+
+def test_episode_on_a_protocol_only_robot() -> None:
+    from robots.config import RobotConfig
+    from robots.sim import PybulletRobot
+    from server.episode import RobotEpisode
+
+    with PybulletRobot(RobotConfig().with_camera(width=320, height=240), "cluster4", 2) as r:
+        ep = RobotEpisode(_ProtocolOnly(r), seed=2)
+        first = ep.reset()
+        assert first["n_parts"] > 5
+        part = int(np.flatnonzero(ep.parts()["reachable"])[0])
+        out = ep.push(part)
+        assert len(out["observed"]) == out["n_parts"]
+        assert set(out["observed"]) <= {-1, 0, 1} and 1 in out["observed"]
+        assert ep.ground_truth() == [None] * out["n_parts"]
+        state = ep.save_scene()
+        assert state["robot"] is None
+        json.dumps(state)
+        ep.restore_scene(state)
+        assert ep.rescan()["action"] is None
