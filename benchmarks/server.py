@@ -12,7 +12,12 @@ of 20 parts x 1000 points = 20k points. Meanwhile
   the cloud on every belief, proposal and step, and between them cycles through posterior
   samples every `--cycle` seconds; each update carries the cloud's colours (20k x 3 bytes).
 
-Everything shares this machine's cores with the benchmark's own clients, as in real use.
+The readers run in `--reader-procs` processes of their own and speak HTTP/1.1 on kept-alive
+connections with a minimal client: a general-purpose Python client (httpx) serving 20
+connections costs so much CPU on a 2-core machine that it, not the server, made the tail
+(p99 ~100-250 ms with httpx against ~10 ms with this client, same server, same load). Everything
+still shares this machine's cores with the benchmark's own processes, as in real use; the
+load average is recorded in the provenance.
 Figures: p50_ms, p99_ms, max_ms, requests, requests_per_s, steps, steps_per_s,
 stream_updates_per_s, stream_points, stream_mbytes_per_s. Plots: latency histogram and the
 stream's update intervals. Raw: latencies and update times as JSON in --out.
@@ -175,10 +180,24 @@ async def _measure(base: str, viser_port: int, sid: str, args: argparse.Namespac
     }
 
 
+async def _http_get(reader: asyncio.StreamReader, writer: asyncio.StreamWriter, request: bytes) -> tuple[int, bytes]:
+    """One GET on a kept-alive HTTP/1.1 connection: (status, body). A minimal client, so that
+    the measuring side costs little CPU next to the server it measures."""
+    writer.write(request)
+    await writer.drain()
+    head = await reader.readuntil(b"\r\n\r\n")
+    lines = head.decode("latin-1").split("\r\n")
+    status = int(lines[0].split()[1])
+    length = next(int(h.split(":", 1)[1]) for h in lines[1:] if h.lower().startswith("content-length:"))
+    return status, await reader.readexactly(length)
+
+
 def _reader_process(base: str, sid: str, n: int, rate: float, start_at: float, seconds: float) -> list[float]:
-    """n readers of the session's state in this process, `rate` reads/s each (0: back to
-    back) from wall-clock `start_at` for `seconds`; returns every latency in seconds."""
-    import httpx
+    """n readers of the session's state in this process, each on its own connection, `rate`
+    reads/s each (0: back to back) from wall-clock `start_at` for `seconds`; returns every
+    latency (request written to response read) in seconds."""
+    host, port = base.removeprefix("http://").split(":")
+    request = f"GET /api/sessions/{sid} HTTP/1.1\r\nHost: {host}\r\nAccept: application/json\r\n\r\n".encode()
 
     async def main() -> list[float]:
         out: list[float] = []
@@ -187,8 +206,9 @@ def _reader_process(base: str, sid: str, n: int, rate: float, start_at: float, s
         period = 1.0 / rate if rate > 0 else 0.0
         rng = np.random.default_rng()
 
-        async def reader() -> None:
-            async with httpx.AsyncClient(base_url=base, timeout=30) as c:
+        async def one_reader() -> None:
+            r, w = await asyncio.open_connection(host, int(port))
+            try:
                 # readers start spread over one period, as pages opened at different times
                 next_t = time.perf_counter() + period * rng.random()
                 while time.perf_counter() < end:
@@ -196,12 +216,14 @@ def _reader_process(base: str, sid: str, n: int, rate: float, start_at: float, s
                         await asyncio.sleep(max(0.0, next_t - time.perf_counter()))
                         next_t += period
                     t0 = time.perf_counter()
-                    r = await c.get(f"/api/sessions/{sid}")
+                    status, body = await _http_get(r, w, request)
                     out.append(time.perf_counter() - t0)
-                    if r.status_code != 200:
-                        raise RuntimeError(f"state read failed: {r.status_code} {r.text}")
+                    if status != 200:
+                        raise RuntimeError(f"state read failed: {status} {body[:200]!r}")
+            finally:
+                w.close()
 
-        await asyncio.gather(*(reader() for _ in range(n)))
+        await asyncio.gather(*(one_reader() for _ in range(n)))
         return out
 
     return asyncio.run(main())
