@@ -1,9 +1,16 @@
 """The Robot protocol: what a robot (simulated or real) offers the perception-action loop.
 
-A real robot driver (for example a thin ROS client) implements `Robot` and is named on the
-command line as `nudge serve --robot package.module:Class`; the class is built as
-`Class(config: RobotConfig)`. Everything crosses this boundary as plain data (numpy arrays,
-frozen dataclasses), so a driver may live in another process.
+A real robot driver (for example a thin ROS client) implements `Robot`, is set up from a
+config file (`RobotConfig.load`), and is wrapped in the segmentation episode the server
+drives: a module with a factory
+
+    def make_episode(scene=None, seed=0, **_):
+        return server.episode.RobotEpisode(MyDriver(RobotConfig.load("robot.json")),
+                                           scene or "real", seed)
+
+is named on the command line as `nudge serve --robot package.module:make_episode`.
+Everything crosses this boundary as plain data (numpy arrays, frozen dataclasses), so a
+driver may live in another process.
 
 Frames and units: the robot frame (origin at the arm base on the table top, z up), metres,
 radians; camera frames follow OpenCV (x right, y down, z forward); poses are 4 x 4
