@@ -11,6 +11,9 @@ of 20 parts x 1000 points = 20k points. Meanwhile
   updates of the 20k-point cloud it receives per second (target >= 10/s). The view re-colours
   the cloud on every belief, proposal and step, and between them cycles through posterior
   samples every `--cycle` seconds; each update carries the cloud's colours (20k x 3 bytes).
+  An unchanged colouring is not re-sent and the samples agree once the posterior is sure, so
+  the benchmark also switches the colouring (consensus <-> uncertainty) `--drive` times a
+  second over REST (15): the figure is the rate of 20k-point updates the client received.
 
 The readers run in `--reader-procs` processes of their own and speak HTTP/1.1 on kept-alive
 connections with a minimal client: a general-purpose Python client (httpx) serving 20
@@ -56,6 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reader-procs", type=int, default=2, help="processes the readers run in")
     parser.add_argument("--samples", type=int, default=200, help="posterior samples per belief")
     parser.add_argument("--cycle", type=float, default=0.05, help="3-D view sample cycling, s")
+    parser.add_argument("--drive", type=float, default=15.0,
+                        help="changes of the view's colouring per second requested over REST (0: none)")
     parser.add_argument("--robot", default="server.synthetic_episode:dense_episode")
     parser.add_argument("--mode", choices=["auto", "paused"], default="auto",
                         help="paused: the same readers with the session idle (a baseline)")
@@ -134,8 +139,25 @@ async def _measure(base: str, viser_port: int, sid: str, args: argparse.Namespac
                         points["n"] = n
                         updates.append(time.perf_counter())
 
+    async def driver() -> None:
+        """Change what the view shows `--drive` times a second (consensus <-> uncertainty
+        colouring, over REST): the stream must deliver changes at that rate, whatever the
+        sampler's samples do (a colouring that does not change is not re-sent)."""
+        if args.drive <= 0:
+            return
+        modes = ("consensus", "uncertainty")
+        async with httpx.AsyncClient(base_url=base, timeout=30) as c:
+            k = 0
+            next_t = time.perf_counter()
+            while not stop.is_set():
+                await c.put("/api/viewer", json={"session_id": sid, "colouring": modes[k % 2]})
+                k += 1
+                next_t += 1.0 / args.drive
+                await asyncio.sleep(max(0.0, next_t - time.perf_counter()))
+
     page = asyncio.create_task(operator_page())
     view = asyncio.create_task(view_client())
+    drive = asyncio.create_task(driver())
     # the session starts stepping once the page is connected; wait for the first step
     t_wait = time.perf_counter() + 120
     while args.mode == "auto" and not steps and time.perf_counter() < t_wait:
@@ -166,7 +188,7 @@ async def _measure(base: str, viser_port: int, sid: str, args: argparse.Namespac
     async with httpx.AsyncClient(base_url=base, timeout=30) as c:
         lag = (await c.get("/api/health")).json()["loop_lag"]
     stop.set()
-    await asyncio.gather(page, view)
+    await asyncio.gather(page, view, drive)
     window = [u for u in updates if t0 <= u <= t1]
     return {
         "latencies_s": latencies,
@@ -347,7 +369,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     plots = _plots(out, lat_ms, upd_t)
     config = {"seconds": args.seconds, "readers": args.readers, "rate_per_reader": args.rate,
               "reader_procs": args.reader_procs, "samples": args.samples,
-              "cycle_s": args.cycle, "mode": args.mode, "robot": args.robot, "seed": args.seed}
+              "cycle_s": args.cycle, "drive_per_s": args.drive, "mode": args.mode, "robot": args.robot, "seed": args.seed}
     return {
         "experiment": "server",
         "config": config,
