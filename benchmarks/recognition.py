@@ -69,6 +69,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--grasp-jitter", type=float, default=10.0,
                         help="the object is turned in the hand by up to this many degrees (unknown)")
     parser.add_argument("--max-frames", type=int, default=320, help="frames per object when teaching")
+    parser.add_argument("--outside-sigmas", type=float, default=6.0,
+                        help="likelihood cap: a view costs a hypothesis at most this many sigmas")
+    parser.add_argument("--sigma-scale", type=float, default=1.0,
+                        help="multiply the calibrated likelihood scale by this")
+    parser.add_argument("--sigma-quantile", type=float, default=0.5,
+                        help="likelihood scale: this quantile of held-out view-to-map distances")
     parser.add_argument("--timing-reps", type=int, default=200,
                         help="filter steps timed (planning passes: a tenth / a fortieth of it)")
     parser.add_argument("--seed", type=int, default=0)
@@ -259,7 +265,7 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
     teach_s = time.perf_counter() - t_teach
     maps = lib.maps()
     pmaps = PlanningMaps(maps)
-    sigma = lib.calibrated_sigma()
+    sigma = lib.calibrated_sigma(args.sigma_quantile) * args.sigma_scale
     knn = lib.knn()
 
     root = np.random.SeedSequence(args.seed)
@@ -285,6 +291,7 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
                     robot.hold(spec, grasp)
                     cfg = RecognitionConfig(
                         filter=pf.FilterConfig(particles_per_object=args.particles, sigma=sigma,
+                                               outside_sigmas=args.outside_sigmas,
                                                resampling=resampling, region=robot_cfg.region),
                         planner=_planner(crit),
                         region=robot_cfg.region, max_iterations=args.iterations)

@@ -60,7 +60,7 @@ class FilterConfig:
     particles_per_object: int = 75
     motion_sigma_deg: float = 3.0
     sigma: float = 0.1
-    outside_sigmas: float = 3.0
+    outside_sigmas: float = 6.0
     floor: int = 5
     log_mass_floor: float | None = 30.0
     resampling: Literal["bootstrap", "paper"] = "bootstrap"

@@ -13,6 +13,12 @@ Departures from the printed equations (the evident intent is implemented):
   kappa_ij ||z_i - z_j||^2, computed in O(N D) from per-object sums.
 - Eq. (22) gives alpha to i = j, but its text gives alpha to pairs on *different objects*
   and beta to pairs on the same object; kappa here follows the text.
+- By default the alpha term compares the objects' *mean* expected views (weighted by the
+  particles), not every pair of particles on different objects: the pairwise sum also counts
+  how much each object's own view varies over its pose hypotheses, and on objects whose look
+  changes fast with the pose (a box seen from above turns in the image) it then sends the
+  hand to where the *pose* is uncertain rather than where the objects differ. The pairwise
+  form is `between_objects=False`; the beta term (same object) is unchanged.
 - Eq. (18) carries a spurious minus sign (entropies are positive); E[H] here is the
   weighted mean of the entropies. Observations z_m are the expected views of the heaviest
   particles after the move, each with probability proportional to its weight (the paper's
@@ -44,6 +50,8 @@ class PlannerConfig:
     alpha, beta: kappa of Eq. (22) for pairs on different objects / on the same object.
     n_observations: at most this many sampled observations z_m for the expected entropy.
     n_alternatives: ranked alternatives reported beside the proposal.
+    between_objects: the alpha term of the variance criterion compares the objects' mean
+        expected views (see the module notes); False gives the pairwise sum of Eq. (21).
     """
 
     criterion: Literal["variance", "entropy", "random"] = "variance"
@@ -55,6 +63,7 @@ class PlannerConfig:
     beta: float = 0.1
     n_observations: int = 100
     n_alternatives: int = 5
+    between_objects: bool = True
 
     def __post_init__(self) -> None:
         if self.criterion not in ("variance", "entropy", "random"):
@@ -147,7 +156,16 @@ def variance_scores(state: FilterState, current_deg: np.ndarray, candidates_deg:
     wsq_k = (sq * w) @ onehot  # (C, K)
     wz_k = np.einsum("nk,n,cnd->ckd", onehot, w, z)  # (C, K, P)
     s_same = np.sum(2.0 * wk * wsq_k - 2.0 * np.sum(wz_k * wz_k, axis=2), axis=1)
-    return config.alpha * (s_all - s_same) + config.beta * s_same
+    if not config.between_objects:
+        return config.alpha * (s_all - s_same) + config.beta * s_same
+    # Between objects: the weighted spread of the objects' mean expected features,
+    # sum_kl W_k W_l ||m_k - m_l||^2 = 2 (sum W)(sum W ||m||^2) - 2 ||sum W m||^2.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = np.where(wk[None, :, None] > 0, wz_k / wk[None, :, None], 0.0)  # (C, K, P)
+    msq = np.sum(m * m, axis=2)  # (C, K)
+    wm = np.einsum("k,ckd->cd", wk, m)
+    between = 2.0 * wk.sum() * (msq @ wk) - 2.0 * np.sum(wm * wm, axis=1)
+    return config.alpha * between + config.beta * s_same
 
 
 def expected_entropy(state: FilterState, current_deg: np.ndarray, candidates_deg: np.ndarray,
