@@ -76,3 +76,33 @@ def test_random_planner_stays_in_the_region_and_is_seeded() -> None:
     np.testing.assert_array_equal(a[3], b)
     with pytest.raises(ValueError):
         planners.PlannerConfig(criterion="greedy")  # type: ignore[arg-type]
+
+
+def test_variance_between_objects_ignores_pose_spread() -> None:
+    """Where the view changes with the pose but not with the object, the pairwise Eq. (21)
+    sees variance; the between-objects form does not, and prefers where objects differ."""
+    grid = MapGrid(step_deg=3.0)
+    centres = grid.centres()
+    feats = np.zeros((2, grid.n_el, grid.n_az, 2), np.float32)
+    az = centres[..., 1]
+    pose_band = (az >= 150) & (az < 180)
+    parity = (np.rint(az / 3.0).astype(int) % 2).astype(bool)
+    for k in range(2):
+        feats[k][pose_band & parity] = (1.0, 0.0)
+        feats[k][pose_band & ~parity] = (0.0, 1.0)
+    obj_band = (az >= 220) & (az < 250)
+    feats[0][obj_band] = (0.5, 0.5)
+    feats[1][obj_band] = (0.6, 0.4)
+    maps = ViewMaps(grid, feats, np.ones((2, grid.n_el, grid.n_az), bool))
+    pmaps = planners.PlanningMaps(maps, n_components=2)
+    current = np.array([45.0, 200.0])
+    # Each object: half its particles at the current view, half 3 degrees further round.
+    vp = np.array([[45.0, 200.0], [45.0, 203.0]] * 50)
+    state = pf.FilterState(np.repeat([0, 1], 50), vp, np.full(100, -np.log(100)))
+    cands = np.array([[45.0, 165.0], [45.0, 235.0]])
+    pair = planners.variance_scores(state, current, cands, pmaps,
+                                    planners.PlannerConfig(between_objects=False, beta=0.0))
+    between = planners.variance_scores(state, current, cands, pmaps,
+                                       planners.PlannerConfig(between_objects=True, beta=0.0))
+    assert pair[0] > pair[1]
+    assert between[1] > between[0] and between[0] == pytest.approx(0.0, abs=1e-9)
