@@ -5,7 +5,9 @@ What it shows (one session at a time, the focused one):
   operator sees what the sampler is unsure of), or by the consensus, or shaded by per-part
   uncertainty (blue certain, red uncertain);
 - a small clickable sphere at every part's centre: viser's point clouds raise no click
-  events, so the spheres are the picking handles; a click selects that part on the page;
+  events, so the spheres are the picking handles; a click selects that part on the page,
+  and a shift-drag rectangle selects every part whose centre it encloses (projected with the
+  client's camera on the server);
 - the proposed push as an arrow towards the part along the push direction, labelled with
   its expected information gain, and the runners-up as thinner grey arrows;
 - the robot base frame and, when the episode reports them, the camera frustums;
@@ -132,6 +134,38 @@ def snapshot_of(session: Any, selected: int | None = None) -> Snapshot:
     )
 
 
+def parts_in_rect(
+    centres: np.ndarray,
+    position: np.ndarray,
+    wxyz: np.ndarray,
+    fov: float,
+    aspect: float,
+    screen_min: tuple[float, float],
+    screen_max: tuple[float, float],
+) -> list[int]:
+    """Parts whose centre a camera sees inside a screen rectangle.
+
+    centres (N, 3) metres, robot frame; the camera as viser reports it: `position` (3,) and
+    `wxyz` (R in P_world = R p_camera + position), OpenCV axes (x right, y down, z forward),
+    vertical `fov` in radians, `aspect` = width / height; the rectangle in normalised image
+    coordinates (0..1, origin top left)."""
+    from scipy.spatial.transform import Rotation
+
+    w, x, y, z = (float(v) for v in wxyz)
+    R = Rotation.from_quat([x, y, z, w]).as_matrix()
+    p = (np.asarray(centres, float) - np.asarray(position, float)) @ R  # rows: R^T (c - t)
+    t = np.tan(fov / 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = 0.5 + 0.5 * (p[:, 0] / p[:, 2]) / (aspect * t)
+        v = 0.5 + 0.5 * (p[:, 1] / p[:, 2]) / t
+    inside = (
+        (p[:, 2] > 0)
+        & (u >= screen_min[0]) & (u <= screen_max[0])
+        & (v >= screen_min[1]) & (v <= screen_max[1])
+    )
+    return [int(i) for i in np.flatnonzero(inside)]
+
+
 def part_colours(snap: Snapshot, colouring: Colouring, sample: int) -> np.ndarray:
     """(N, 3) uint8 colour of every part for this colouring (and sample index)."""
     n = len(snap.centres)
@@ -203,6 +237,18 @@ class Viewer:
         def _(_: Any) -> None:  # viser's thread pool: display only, no data changes
             self.set_colouring(gui.value)  # type: ignore[arg-type]
 
+        @self.server.scene.on_rect_select(modifier="shift")
+        def _(event: Any) -> None:  # viser's thread pool: shift-drag selects many parts
+            snap = self._drawn  # one reference read; the drawing thread replaces, never edits
+            if snap is None or self.loop is None:
+                return
+            cam = event.client.camera
+            parts = parts_in_rect(
+                snap.centres, cam.position, cam.wxyz, cam.fov, cam.aspect,
+                event.screen_min, event.screen_max,
+            )
+            self.loop.call_soon_threadsafe(self._select_many_on_loop, snap.session_id, parts)
+
         self.manager.listeners.append(self._on_event)
         self._thread = threading.Thread(target=self._draw_loop, name="nudge-viewer", daemon=True)
         self._thread.start()
@@ -254,6 +300,15 @@ class Viewer:
             return
         self.selected[session_id] = part
         session.publish({"type": "selection", "part": part})
+        self._take(session)
+
+    def _select_many_on_loop(self, session_id: str, parts: list[int]) -> None:
+        """Runs on uvicorn's loop (scheduled from viser's thread): a rectangle selection."""
+        session = self.manager.sessions.get(session_id)
+        if session is None:
+            return
+        self.selected[session_id] = parts[0] if parts else None
+        session.publish({"type": "selection", "part": parts[0] if parts else None, "parts": parts})
         self._take(session)
 
     # -------------------------------------------------------------- drawing thread

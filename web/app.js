@@ -156,7 +156,8 @@ function onEvent(msg) {
       renderProposal();
       break;
     case "selection":
-      select(msg.part, true);
+      if (msg.parts) selectMany(msg.parts);
+      else select(msg.part, true);
       break;
     case "deleted":
       loadSessions();
@@ -323,6 +324,18 @@ async function select(part, fromView) {
   $("selected-part").textContent = String(part);
   renderParts();
   if (labelling()) await labelPart(part, state.label);
+}
+
+async function selectMany(parts) {
+  // a shift-drag rectangle in the 3-D view: the first part is the one Override pushes;
+  // in label mode every enclosed part gets the current label (one request)
+  state.selected = parts.length ? parts[0] : null;
+  $("selected-part").textContent = parts.length ? parts.join(", ") : "none";
+  renderParts();
+  if (labelling() && parts.length) {
+    const labels = Object.fromEntries(parts.map((p) => [String(p), state.label]));
+    await act(() => api("PUT", `/api/sessions/${state.sessionId}/ground-truth`, { labels }));
+  }
 }
 
 async function labelPart(part, label) {

@@ -85,3 +85,23 @@ def test_missing_sim_is_a_session_error_not_a_dead_server(make_client) -> None:
     assert s["status"] == "error" and "no_such_module" in s["error"]
     assert client.get("/api/config").status_code == 200
     assert client.delete(f"/api/sessions/{sid}", headers=AUTH).status_code == 204
+
+
+def test_parts_in_rect_projects_with_the_camera() -> None:
+    import numpy as np
+
+    from server.viewer import parts_in_rect
+
+    # camera at z = -1 looking along +z (identity: OpenCV axes = robot axes), 90 deg fov, 2:1
+    centres = np.array([[0, 0, 0], [0.5, 0, 0], [0, 0.5, 0], [-1.5, 0, 0], [0, 0, -2]], float)
+    cam = dict(position=np.array([0, 0, -1.0]), wxyz=np.array([1.0, 0, 0, 0]), fov=np.pi / 2, aspect=2.0)
+    # u = 0.5 + 0.5 x / (2 z), v = 0.5 + 0.5 y / z: part 1 at u = 0.625, part 2 at v = 0.75,
+    # part 3 at u = 0.125, part 4 behind the camera
+    assert parts_in_rect(centres, **cam, screen_min=(0.0, 0.0), screen_max=(1.0, 1.0)) == [0, 1, 2, 3]
+    assert parts_in_rect(centres, **cam, screen_min=(0.45, 0.45), screen_max=(0.55, 0.55)) == [0]
+    assert parts_in_rect(centres, **cam, screen_min=(0.6, 0.4), screen_max=(0.65, 0.6)) == [1]
+    assert parts_in_rect(centres, **cam, screen_min=(0.4, 0.7), screen_max=(0.6, 0.8)) == [2]
+    assert parts_in_rect(centres, **cam, screen_min=(0.1, 0.4), screen_max=(0.2, 0.6)) == [3]
+    # turned half a turn about y, the camera at z = +1 sees the same scene mirrored in x
+    turned = dict(cam, position=np.array([0, 0, 1.0]), wxyz=np.array([0, 0, 1.0, 0]))
+    assert parts_in_rect(centres[:2], **turned, screen_min=(0.3, 0.4), screen_max=(0.4, 0.6)) == [1]

@@ -1,5 +1,6 @@
 """Picking in a real browser: a click on a part's handle in the 3-D view (viser, in the
-page's iframe) selects that part on the page, and in label mode labels it."""
+page's iframe) selects that part on the page, and in label mode labels it; a shift-drag
+rectangle labels every part it encloses."""
 
 from __future__ import annotations
 
@@ -98,6 +99,29 @@ def test_click_on_a_part_in_the_3d_view_selects_and_labels_it(tmp_path: Path) ->
                         break
                     time.sleep(0.1)
                 assert labels == {str(part): 3}
+
+                # shift-drag a rectangle round a few parts: all the parts it encloses get label 5
+                pix = np.array([project(client.camera, c, box["width"], box["height"]) for c in centres])
+                order = np.argsort(np.linalg.norm(pix - pix[part], axis=1))[:3]
+                lo, hi = pix[order].min(axis=0) - 6, pix[order].max(axis=0) + 6
+                enclosed = {
+                    str(i) for i, (u_, v_) in enumerate(pix)
+                    if lo[0] <= u_ <= hi[0] and lo[1] <= v_ <= hi[1]
+                }
+                page.click("#palette .swatch[data-label='5']")
+                page.keyboard.down("Shift")
+                page.mouse.move(box["x"] + lo[0], box["y"] + lo[1])
+                page.mouse.down()
+                page.mouse.move(box["x"] + hi[0], box["y"] + hi[1], steps=8)
+                page.mouse.up()
+                page.keyboard.up("Shift")
+                deadline = time.monotonic() + 20
+                while time.monotonic() < deadline:
+                    labels = httpx.get(f"{base}/api/sessions/{sid}/ground-truth").json()["labels"]
+                    if any(v == 5 for v in labels.values()):
+                        break
+                    time.sleep(0.1)
+                assert {k for k, v in labels.items() if v == 5} == enclosed
             finally:
                 browser.close()
     finally:
