@@ -33,7 +33,8 @@ CREATE TABLE IF NOT EXISTS sessions (
     log_json TEXT,
     scene_state TEXT,
     labels_json TEXT NOT NULL DEFAULT '{}',
-    object TEXT
+    object TEXT,
+    visual_json TEXT
 );
 CREATE TABLE IF NOT EXISTS steps (
     session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
@@ -55,6 +56,11 @@ CREATE TABLE IF NOT EXISTS decisions (
     session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
     proposal_id TEXT,
     decision TEXT NOT NULL,
+    at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS visual_priors (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    record_json TEXT NOT NULL,
     at REAL NOT NULL
 );
 CREATE TABLE IF NOT EXISTS annotations (
@@ -89,6 +95,8 @@ class SessionRow:
     labels: dict[str, Any]
     object: str | None
     steps: list[dict[str, Any]]
+    #: the visual prior the session uses ({"sigma", "v", "scenes", "at"}), fixed at creation
+    visual: dict[str, Any] | None = None
 
 
 class Store:
@@ -105,6 +113,9 @@ class Store:
         self._conn.execute("PRAGMA foreign_keys=ON")
         self._conn.execute("PRAGMA busy_timeout=5000")
         self._conn.executescript(SCHEMA)
+        columns = {r[1] for r in self._conn.execute("PRAGMA table_info(sessions)")}
+        if "visual_json" not in columns:  # a database made before sessions had a visual prior
+            self._conn.execute("ALTER TABLE sessions ADD COLUMN visual_json TEXT")
 
     def close(self) -> None:
         with self._lock:
@@ -137,11 +148,12 @@ class Store:
         log_json: dict[str, Any] | None = None,
         labels: dict[str, Any] | None = None,
         steps: list[dict[str, Any]] | None = None,
+        visual: dict[str, Any] | None = None,
     ) -> None:
         stmts: list[tuple[str, tuple[Any, ...]]] = [
             (
                 "INSERT INTO sessions (id, kind, scene, seed, mode, source, created, log_json,"
-                " labels_json) VALUES (?,?,?,?,?,?,?,?,?)",
+                " labels_json, visual_json) VALUES (?,?,?,?,?,?,?,?,?,?)",
                 (
                     id,
                     kind,
@@ -152,6 +164,7 @@ class Store:
                     time.time(),
                     None if log_json is None else dumps(log_json),
                     dumps(labels or {}),
+                    None if visual is None else dumps(visual),
                 ),
             )
         ]
@@ -186,7 +199,7 @@ class Store:
         with self._lock:
             rows = self._conn.execute(
                 "SELECT id, kind, scene, seed, mode, stopped, stop_reason, source, created,"
-                " log_json, scene_state, labels_json, object FROM sessions ORDER BY created"
+                " log_json, scene_state, labels_json, object, visual_json FROM sessions ORDER BY created"
             ).fetchall()
             out = []
             for r in rows:
@@ -212,9 +225,23 @@ class Store:
                         labels=json.loads(r[11]),
                         object=r[12],
                         steps=steps,
+                        visual=None if r[13] is None else json.loads(r[13]),
                     )
                 )
         return out
+
+    # ----------------------------------------------------------- visual priors
+
+    def add_visual_prior(self, record: dict[str, Any]) -> None:
+        """Keep a learned visual prior (the newest is the one new sessions use)."""
+        self._tx([("INSERT INTO visual_priors (record_json, at) VALUES (?,?)",
+                   (dumps(record), time.time()))], durable=True)
+
+    def latest_visual_prior(self) -> dict[str, Any] | None:
+        with self._lock:
+            row = self._conn.execute(
+                "SELECT record_json FROM visual_priors ORDER BY id DESC LIMIT 1").fetchone()
+        return None if row is None else json.loads(row[0])
 
     # ------------------------------------------------------------------- steps
 

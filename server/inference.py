@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.segmentation.gibbs import GibbsConfig, sample_posterior
+from core.segmentation.gibbs import GibbsConfig, VisualPrior, sample_posterior
 from core.segmentation.interaction_log import InteractionLog
 
 STREAM_POSTERIOR, STREAM_MI = 0, 1
@@ -53,12 +53,15 @@ def belief(
     seed: int,
     samples: int,
     candidates: list[int] | None,
+    visual: VisualPrior | None = None,
 ) -> Belief:
     """Posterior after the whole log, and (if `candidates`) the parts ranked by the mutual
-    information between their push's outcome and the segmentation (the paper's Eq. 5)."""
+    information between their push's outcome and the segmentation (the paper's Eq. 3);
+    `visual` multiplies in the spatial clue (Sec. III-D)."""
     t0 = time.perf_counter()
     t = log.n_steps
-    post = sample_posterior(log, gibbs_config(samples), stream(seed, STREAM_POSTERIOR, t))
+    post = sample_posterior(log, gibbs_config(samples), stream(seed, STREAM_POSTERIOR, t),
+                            visual=visual)
     gains: list[tuple[int, float]] = []
     if candidates:
         from core.segmentation.mutual_information import mutual_information
@@ -83,10 +86,12 @@ def belief(
     )
 
 
-def prefix_coassignment(log: InteractionLog, seed: int, samples: int, t: int) -> tuple[np.ndarray, float]:
+def prefix_coassignment(log: InteractionLog, seed: int, samples: int, t: int,
+                        visual: VisualPrior | None = None) -> tuple[np.ndarray, float]:
     """(N, N) coassignment and mean uncertainty of the posterior after the first t actions."""
     prefix = log.prefix(t)
-    post = sample_posterior(prefix, gibbs_config(samples), stream(seed, STREAM_POSTERIOR, t))
+    post = sample_posterior(prefix, gibbs_config(samples), stream(seed, STREAM_POSTERIOR, t),
+                            visual=visual)
     return np.asarray(post.coassignment(), float), float(np.mean(post.uncertainty()))
 
 

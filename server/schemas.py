@@ -94,6 +94,23 @@ class Message(_Out):
     detail: str
 
 
+class VisualPriorOut(_Out):
+    """A visual prior learned from labelled sessions (Sec. III-D): part positions of an object
+    are N(phi, sigma I) on the table plane, phi ~ N(0, v I); sigma and v are variances."""
+
+    sigma: float = Field(description="spread of an object's parts, m^2")
+    v: float = Field(description="spread of objects on the table, m^2")
+    scenes: int = Field(description="labelled scenes it was learned from")
+    sessions: list[str] = Field(default_factory=list, description="those sessions' ids")
+    at: float = Field(description="when it was learned, seconds since the epoch")
+
+
+class VisualPriorState(_Out):
+    """The newest learned visual prior (what new segmentation sessions use), or null."""
+
+    prior: VisualPriorOut | None
+
+
 class SessionOut(_Out):
     """One session's state."""
 
@@ -113,6 +130,8 @@ class SessionOut(_Out):
     labelled: int
     operator_pages: int
     created: float = Field(description="seconds since the epoch")
+    visual_prior: VisualPriorOut | None = Field(
+        default=None, description="the spatial clue this session's sampler uses (fixed when it was made)")
 
 
 class Candidate(_Out):

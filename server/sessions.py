@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from core.segmentation.gibbs import VisualPrior
 from core.segmentation.interaction_log import UNSEEN, InteractionLog
 from server import inference
 from server.db import SessionRow, Store
@@ -224,6 +225,8 @@ class Session:
         self.thought_version: int | None = None
         self.think_failed: int | None = None
         self.labels: dict[int, Any] = {int(k): v for k, v in row.labels.items()}
+        #: the visual prior this session uses (fixed when it was made), or None
+        self.visual_info: dict[str, Any] | None = row.visual
         self.object_label: str | None = row.object
         self.steps: list[dict[str, Any]] = list(row.steps)
         self.version = len(self.steps)
@@ -291,7 +294,8 @@ class Session:
             "session": self.id,
             "scene": self.scene,
             "robot": self.settings.robot if self.source == "robot" else None,
-            "settings": {"samples": self.settings.samples, "alpha": inference.gibbs_config(10).alpha},
+            "settings": {"samples": self.settings.samples, "alpha": inference.gibbs_config(10).alpha,
+                         "visual_prior": self.visual_info},
             "time": time.time(),
         }
 
@@ -313,7 +317,15 @@ class Session:
             "labelled": len(self.labels) if self.kind == "segmentation" else int(self.object_label is not None),
             "operator_pages": self.pages,
             "created": self.created,
+            "visual_prior": self.visual_info,
         }
+
+    def visual_prior(self, log_: InteractionLog) -> VisualPrior | None:
+        """The spatial clue for this session's sampler: its prior, if it has one and the log
+        has part positions."""
+        if self.visual_info is None or log_.positions is None:
+            return None
+        return VisualPrior(sigma=float(self.visual_info["sigma"]), v=float(self.visual_info["v"]))
 
     def labels_list(self) -> list[Any] | None:
         if not self.labels or self.log is None:
@@ -469,7 +481,8 @@ class Session:
         self.publish_state()
         try:
             b = await self.manager.compute(
-                inference.belief, log_, self.seed, self.settings.samples, self.candidates()
+                inference.belief, log_, self.seed, self.settings.samples, self.candidates(),
+                self.visual_prior(log_),
             )
         finally:
             self.status = "idle"
@@ -1042,7 +1055,8 @@ class Session:
         for t in range(log_.n_steps + 1):
             if t not in self.quality_cache:
                 self.quality_cache[t] = await self.manager.compute(
-                    inference.prefix_coassignment, log_, self.seed, self.settings.samples, t
+                    inference.prefix_coassignment, log_, self.seed, self.settings.samples, t,
+                    self.visual_prior(log_),
                 )
             co, ent = self.quality_cache[t]
             fms.append(inference.fowlkes_mallows_at(co, self.labels, log_.born_by(t)))
@@ -1081,6 +1095,8 @@ class SessionManager:
         self._background: set[asyncio.Task[Any]] = set()
         self._compute_lock = asyncio.Lock()
         self._pool: Any = None
+        #: the newest learned visual prior; sessions made from now on use it
+        self.visual_prior: dict[str, Any] | None = store.latest_visual_prior()
 
     async def compute(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Run blocking inference off the event loop, one job at a time (two cores shared).
@@ -1130,6 +1146,28 @@ class SessionManager:
                 continue
             self.sessions[s.id] = s
             s.start()
+
+    async def learn_visual_prior(self) -> dict[str, Any]:
+        """Learn sigma, v of the spatial clue from the operators' labels of every segmentation
+        session (the paper's Sec. III-D: maximum marginal likelihood on segmented scenes); the
+        sessions made from now on use it. Refused (409) when no session has two labelled
+        parts with positions."""
+        from core.segmentation.visual import learn_prior_from_logs
+
+        logs, ids = [], []
+        for s in self.sessions.values():
+            if s.kind == "segmentation" and s.log is not None and len(s.labels) >= 2:
+                logs.append(s.log.with_ground_truth(s.labels_list()))
+                ids.append(s.id)
+        try:
+            prior, used = await asyncio.to_thread(learn_prior_from_logs, logs)
+        except ValueError as exc:
+            raise Refused(409, f"{exc}: label at least two parts of a session first") from None
+        record = {"sigma": prior.sigma, "v": prior.v, "scenes": used, "sessions": ids,
+                  "at": time.time()}
+        await asyncio.to_thread(self.store.add_visual_prior, record)
+        self.visual_prior = record
+        return record
 
     def get(self, session_id: str) -> Session:
         s = self.sessions.get(session_id)
@@ -1182,6 +1220,7 @@ class SessionManager:
             labels={},
             object=None,
             steps=[],
+            visual=self.visual_prior if kind == "segmentation" else None,
         )
         await asyncio.to_thread(
             self.store.create_session,
@@ -1191,6 +1230,7 @@ class SessionManager:
             seed=row.seed,
             mode=mode,
             source="robot",
+            visual=row.visual,
         )
         s = Session(self, row)
         self.sessions[s.id] = s
@@ -1245,6 +1285,7 @@ class SessionManager:
             log_json=log_.to_json(),
             labels={str(k): v for k, v in labels.items()},
             steps=steps,
+            visual=self.visual_prior,
         )
         row = SessionRow(
             id=sid,
@@ -1261,6 +1302,7 @@ class SessionManager:
             labels={str(k): v for k, v in labels.items()},
             object=None,
             steps=steps,
+            visual=self.visual_prior,
         )
         s = Session(self, row)
         self.sessions[sid] = s

@@ -165,9 +165,29 @@ function onEvent(msg) {
   }
 }
 
+function describePrior(p) {
+  // sigma and v are variances (m^2); shown as standard deviations in cm, which people read
+  const cm = (x) => (100 * Math.sqrt(x)).toFixed(1);
+  return `sigma ${p.sigma.toExponential(2)} m² (${cm(p.sigma)} cm), v ${p.v.toExponential(2)} m² (${cm(p.v)} cm), from ${p.scenes} scene${p.scenes === 1 ? "" : "s"}`;
+}
+
+function renderPrior(prior) {
+  $("visual-prior").textContent = prior ? describePrior(prior) : "none learned";
+}
+
+async function loadPrior() {
+  renderPrior((await api("GET", "/api/visual-prior")).prior);
+}
+
+async function learnPrior() {
+  renderPrior((await api("POST", "/api/visual-prior/learn")).prior);
+}
+
 function renderSession(s) {
   state.session = s;
   const recognition = !!s && s.kind === "recognition";
+  $("visual-prior-form").hidden = recognition;
+  $("session-prior").textContent = s && s.visual_prior ? describePrior(s.visual_prior) : "blind (no visual prior)";
   $("turn-form").hidden = !recognition;
   $("object-form").hidden = !recognition;
   $("override").hidden = recognition;
@@ -506,6 +526,8 @@ async function start() {
   $("step").onclick = () => act(() => api("POST", `/api/sessions/${state.sessionId}/step`));
   $("rescan").onclick = () => act(() => api("POST", `/api/sessions/${state.sessionId}/rescan`));
   $("label-from-scene").onclick = () => act(() => api("POST", `/api/sessions/${state.sessionId}/ground-truth/from-scene`));
+  $("learn-prior").onclick = () => act(learnPrior);
+  act(loadPrior);
   for (const r of document.querySelectorAll('input[name="mode"]')) {
     r.onchange = () => act(() => api("PUT", `/api/sessions/${state.sessionId}/mode`, { mode: r.value }));
   }

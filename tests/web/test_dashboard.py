@@ -109,6 +109,16 @@ def test_dashboard_end_to_end(server: str) -> None:
             q = httpx.get(f"{server}/api/sessions/{sid}/quality").json()
             assert q["steps"] == [0, 1] and all(v is not None for v in q["fowlkes_mallows"])
 
+            # learn the visual prior from the labelled sessions: the page shows sigma, v, scenes
+            assert page.text_content("#visual-prior") == "none learned"
+            page.click("#learn-prior")
+            page.wait_for_function(
+                "document.getElementById('visual-prior').textContent.includes('from 1 scene')",
+                timeout=30_000,
+            )
+            prior = httpx.get(f"{server}/api/visual-prior").json()["prior"]
+            assert prior["scenes"] == 1 and prior["sessions"] == [sid]
+
             # the big Stop latches
             page.click("#stop")
             page.wait_for_function("document.body.classList.contains('stopped')", timeout=10_000)

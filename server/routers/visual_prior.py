@@ -1,0 +1,23 @@
+"""The visual prior learned from the operators' labels (Sec. III-D): read it, learn it anew."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from server.deps import ManagerDep, Operator
+from server.schemas import VisualPriorState
+
+router = APIRouter(tags=["visual prior"])
+
+
+@router.get("/api/visual-prior", response_model=VisualPriorState)
+async def get_visual_prior(manager: ManagerDep) -> dict:
+    """The prior new segmentation sessions use (null until one is learned)."""
+    return {"prior": manager.visual_prior}
+
+
+@router.post("/api/visual-prior/learn", response_model=VisualPriorState, dependencies=[Operator])
+async def learn_visual_prior(manager: ManagerDep) -> dict:
+    """Learn sigma and v by maximum marginal likelihood from every segmentation session with
+    at least two labelled parts; sessions made from now on use it. 409 when none has labels."""
+    return {"prior": await manager.learn_visual_prior()}
