@@ -52,6 +52,20 @@ def resolve_factory(spec: str) -> Callable[..., Any]:
     return obj
 
 
+def call_factory(factory: Callable[..., Any], kwargs: dict[str, Any]) -> Any:
+    """factory(**kwargs), leaving out the optional keywords (those after scene and seed, e.g.
+    recording_dir) that the factory does not take, so a driver need not know every one."""
+    import inspect
+
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return factory(**kwargs)
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return factory(**kwargs)
+    return factory(**{k: v for k, v in kwargs.items() if k in params or k in ("scene", "seed")})
+
+
 def _stop_watcher(stop: Any, holder: dict[str, Any]) -> None:
     """Child thread: turn the shared stop event into episode.stop(), once per latch."""
     while True:
@@ -88,7 +102,7 @@ def _child_main(conn: Any, stop: Any) -> None:
                 if old is not None and hasattr(old, "close"):
                     old.close()
                 holder["episode"] = None
-                episode = resolve_factory(msg[2])(**msg[3])
+                episode = call_factory(resolve_factory(msg[2]), msg[3])
                 holder["episode"] = episode
                 if stop.is_set() and hasattr(episode, "stop"):
                     episode.stop()

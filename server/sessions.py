@@ -168,7 +168,13 @@ class Robot:
             return
         self.holder = None
         self.process.clear_stop()
-        await self.process.open(factory, {"scene": session.scene, "seed": session.seed}, timeout=300)
+        kwargs: dict[str, Any] = {"scene": session.scene, "seed": session.seed}
+        db = self.settings.db_path()
+        if session.kind == "segmentation" and str(db) != ":memory:":
+            # raw RGB-D and poses of every observation, beside the database, for
+            # `nudge reperceive` (episodes that do not record ignore it)
+            kwargs["recording_dir"] = str(db.parent / "recordings" / session.id)
+        await self.process.open(factory, kwargs, timeout=300)
         first = await self.process.call("reset", timeout=300)
         if session.scene_state is not None:
             await self.process.call("restore_scene", session.scene_state, timeout=300)
