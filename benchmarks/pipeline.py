@@ -16,6 +16,7 @@ with `nudge segment`) into --out.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -40,8 +41,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--radius", type=float, default=0.06, help="part radius, metres")
     parser.add_argument("--plain", action="store_true",
                         help="the paper's plain ball parts (no surface segments)")
+    parser.add_argument("--tracker", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a tracker setting (core.parts.tracker.TrackerConfig), "
+                             "e.g. --tracker segment_fit=false --tracker model_steps=3")
     parser.add_argument("--scene", default="cluster4")
     parser.add_argument("--out", default="bench-out/pipeline")
+
+
+def _override(cfg: TrackerConfig, items: list[str]) -> TrackerConfig:
+    """`cfg` with KEY=VALUE overrides of its scalar fields (ValueError for a bad one)."""
+    changes: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or key not in TrackerConfig.__dataclass_fields__ or key == "segments":
+            raise ValueError(f"--tracker {item!r}: expected KEY=VALUE with KEY a tracker "
+                             "setting (not segments)")
+        kind = type(getattr(cfg, key))
+        try:
+            if kind is bool:
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                value: Any = text.lower() in ("true", "1")
+            elif key == "grid" and text.lower() == "none":
+                value = None
+            else:
+                value = (int if kind is int else float)(text)
+        except ValueError:
+            raise ValueError(f"--tracker {item!r}: {text!r} is not a valid "
+                             f"{kind.__name__}") from None
+        changes[key] = value
+    return dataclasses.replace(cfg, **changes)
 
 
 def _log(n: int, actions: list[int], rows: list[np.ndarray], born: np.ndarray,
@@ -92,6 +122,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.scenes < 1 or args.pushes < 1 or args.samples < 1 or not args.radius > 0:
         raise ValueError("scenes, pushes, samples and radius must be positive")
+    tracker_cfg = TrackerConfig(radius=args.radius, segments=None) if args.plain else \
+        TrackerConfig(radius=args.radius)
+    tracker_cfg = _override(tracker_cfg, getattr(args, "tracker", []) or [])
     out = Path(args.out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -104,8 +137,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     policy_seq, sampler_seq = np.random.SeedSequence(args.seed).spawn(2)
     policy_rng = np.random.default_rng(policy_seq)
     sampler_rng = np.random.default_rng(sampler_seq)
-    tracker_cfg = TrackerConfig(radius=args.radius, segments=None) if args.plain else \
-        TrackerConfig(radius=args.radius)
     methods = ("gibbs", "pairwise", "rigid", "oracle")
     curves: dict[str, list[list[float]]] = {m: [] for m in methods}
     stage: dict[str, list[float]] = {"render": [], "perceive": [], "plan": [], "push": [],

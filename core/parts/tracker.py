@@ -18,6 +18,18 @@ Deviations from the paper, each switchable in `TrackerConfig`:
   points and centre, so it can be found again later (the paper's Table I counts such losses).
 - The "translation" of the transform is taken as the displacement of the part's centre (the
   origin of its local frame), which does not depend on where the robot frame's origin is.
+- Segment fits (`segment_fit`): a part whose own RANSAC fit failed (too few key points, or
+  too few matched after its object turned) reads its movement off one fit of all key points
+  of the surface segment it was on at the previous observation, with the same RANSAC rules
+  and 3 cm threshold. A part has few key points; its segment (a face of one object) has many.
+- Re-finding (`refind`): a part lost before the previous observation is matched against the
+  key points of the whole scene, not only near where it was last, so that it is found again
+  wherever its object went meanwhile (found after a loss and displaced = "not seen" this
+  step, as when it was moved is not known).
+- A growing model (`model_steps`, off by default): a part keeps the key points of its last
+  few observations, carried along by its fits.
+- Carried along (`carry_lost`): a part still not found moves with the found parts of its
+  segment, but not with a single one when the segment as a whole was not found.
 
 Everything here is arrays in, arrays out: views with images, depth, intrinsics and poses.
 """
@@ -34,7 +46,7 @@ from scipy.spatial import cKDTree
 
 from core.parts.cloud import Cloud, View, fuse
 from core.parts.keypoints import Keypoints, detect, match
-from core.parts.ransac import fit_rigid, ransac_rigid
+from core.parts.ransac import RigidFit, fit_rigid, ransac_rigid
 from core.parts.segments import SegmentConfig, segment
 
 
@@ -62,6 +74,12 @@ class TrackerConfig:
             segment (its observation stays "not seen").
         min_part_keypoints: fewest key points for a new part (fewer could never satisfy
             RANSAC's six inliers reliably; such a part would only ever be "not seen").
+        segment_fit: a part whose own fit failed reads its movement off one RANSAC fit of
+            all key points of the surface segment it was on at the previous observation.
+        refind: a part lost before the previous observation is looked for among all key
+            points of the scene, not only within `search_radius` of where it was.
+        model_steps: a part's key point model holds what was seen of it in its last
+            `model_steps` observations (1: the latest only, as the paper).
     """
 
     radius: float = 0.06
@@ -82,6 +100,9 @@ class TrackerConfig:
     search_radius: float = 0.15
     min_part_keypoints: int = 12
     carry_lost: bool = True
+    segment_fit: bool = True
+    refind: bool = True
+    model_steps: int = 1
 
     def __post_init__(self) -> None:
         if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
@@ -90,6 +111,8 @@ class TrackerConfig:
             raise ValueError("move_threshold and inlier_threshold must be positive")
         if self.ransac_iterations < 1 or self.min_inliers < 3:
             raise ValueError("RANSAC needs >= 1 iteration and >= 3 inliers")
+        if self.model_steps < 1:
+            raise ValueError("model_steps must be >= 1")
 
     def to_dict(self) -> dict[str, Any]:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "segments"}
@@ -157,8 +180,12 @@ class PartTracker:
         self.part_segment = np.zeros(0, np.int64)  # segment in the last perception, -1 hidden
         self.n_steps = 0
         self.part_keypoints: list[Keypoints] = []
+        self.part_kp_step: list[np.ndarray] = []  # per part key point: step it was seen at
         self.last: Perception | None = None
         self._tree: cKDTree | None = None
+        # The previous observation's key points and their surface segments (segment fits).
+        self._prev_kps: Keypoints | None = None
+        self._prev_kp_seg = np.zeros(0, np.int64)
 
     @property
     def n_parts(self) -> int:
@@ -224,19 +251,19 @@ class PartTracker:
         moves: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         if n_old and rng is not None and len(kps):
             kp_tree = cKDTree(kps.points)
+            recent = self.last_seen >= self.n_steps - 1
             for i in range(n_old):
                 pk = self.part_keypoints[i]
                 if len(pk) < cfg.min_inliers:
                     continue
                 pairs = self._match_part(pk, kps, kp_tree, self.centres[i])
                 n_match[i] = len(pairs)
-                if len(pairs) < cfg.min_inliers:
-                    continue
-                fit = ransac_rigid(pk.points[pairs[:, 0]], kps.points[pairs[:, 1]], rng,
-                                   iterations=cfg.ransac_iterations,
-                                   threshold=cfg.inlier_threshold,
-                                   min_inliers=cfg.min_inliers,
-                                   inlier_fraction=cfg.inlier_fraction)
+                fit = self._ransac(pk.points, kps.points, pairs, rng)
+                if fit is None and cfg.refind and not recent[i]:
+                    # Lost for more than a step: its object may have gone anywhere since.
+                    pairs = self._match_part(pk, kps, None, self.centres[i])
+                    n_match[i] = max(n_match[i], len(pairs))
+                    fit = self._ransac(pk.points, kps.points, pairs, rng)
                 if fit is None:
                     continue
                 n_inl[i] = fit.n_inliers
@@ -254,8 +281,14 @@ class PartTracker:
                 self._carry(i, R_ls, t_ls)
                 moves[i] = (R_ls, t_ls)
                 confirmed[i] = True
+        unfound: set[int] = set()
+        if (cfg.segment_fit and cfg.segments is not None and rng is not None and len(kps)
+                and self._prev_kps is not None and n_old):
+            unfound = self._segment_fits(kps, rng, confirmed, prev_segment, moves, observed,
+                                         disp, n_match, n_inl)
         if self.config.carry_lost and cfg.segments is not None and moves:
-            confirmed |= self._carry_lost(confirmed, prev_segment, moves)
+            confirmed |= self._carry_lost(confirmed, prev_segment, moves, unfound)
+        self._prev_kps, self._prev_kp_seg = kps, kp_seg
         if not pushed:
             # After a change by hand nothing is "seen moving": the observation only re-finds
             # the parts (and births new ones).
@@ -275,6 +308,59 @@ class PartTracker:
         return StepResult(observed, n_new, np.r_[disp, np.full(n_new, np.nan)],
                           np.r_[n_match, pad], np.r_[n_inl, pad])
 
+    def _ransac(self, P: np.ndarray, Q: np.ndarray, pairs: np.ndarray,
+                rng: np.random.Generator) -> RigidFit | None:
+        """Sec. III-B's RANSAC on the matches `pairs` (K, 2) of P (., 3) to Q (., 3)."""
+        cfg = self.config
+        if len(pairs) < cfg.min_inliers:
+            return None
+        return ransac_rigid(P[pairs[:, 0]], Q[pairs[:, 1]], rng,
+                            iterations=cfg.ransac_iterations, threshold=cfg.inlier_threshold,
+                            min_inliers=cfg.min_inliers, inlier_fraction=cfg.inlier_fraction)
+
+    def _segment_fits(self, kps: Keypoints, rng: np.random.Generator, confirmed: np.ndarray,
+                      prev_segment: np.ndarray, moves: dict[int, tuple[np.ndarray, np.ndarray]],
+                      observed: np.ndarray, disp: np.ndarray, n_match: np.ndarray,
+                      n_inl: np.ndarray) -> set[int]:
+        """Parts whose own fit failed, read off one fit of their whole surface segment.
+
+        The key points of segment S at the previous observation (all of them, not only those
+        within r of one centre) are matched to the current ones and fitted with the same
+        RANSAC; an accepted fit moves every unconfirmed part that was on S then, and its
+        movement is decided as for a part's own fit (centre displacement > 3 cm). Segments
+        do not cross objects, so the fit is the object's (or one face's). Only parts seen at
+        the previous observation take part: the segment of a part lost earlier is not known.
+        Updates the arrays and `moves` in place; returns the segments whose fit failed."""
+        cfg = self.config
+        prev = self._prev_kps
+        assert prev is not None
+        recent = self.last_seen >= self.n_steps - 1
+        todo = np.flatnonzero(~confirmed & (prev_segment[: len(confirmed)] >= 0)
+                              & recent[: len(confirmed)])
+        unfound: set[int] = set()
+        for s in np.unique(prev_segment[todo]):
+            sk = np.flatnonzero(self._prev_kp_seg == s)
+            if len(sk) < cfg.min_inliers:
+                continue
+            seg_kps = prev.take(sk)
+            pairs = self._match_part(seg_kps, kps, None, seg_kps.points.mean(axis=0))
+            fit = self._ransac(seg_kps.points, kps.points, pairs, rng)
+            if fit is None:
+                unfound.add(int(s))
+                continue
+            inl = pairs[fit.inliers]
+            R_ls, t_ls = fit_rigid(seg_kps.points[inl[:, 0]], kps.points[inl[:, 1]])
+            for i in todo[prev_segment[todo] == s]:
+                c_new = fit.apply(self.centres[i])
+                disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
+                observed[i] = 1 if disp[i] > cfg.move_threshold else 0
+                n_match[i], n_inl[i] = len(pairs), fit.n_inliers
+                self.last_seen[i] = self.n_steps
+                self._carry(int(i), R_ls, t_ls)
+                moves[int(i)] = (R_ls, t_ls)
+                confirmed[i] = True
+        return unfound
+
     def _carry(self, i: int, R: np.ndarray, t: np.ndarray) -> None:
         """Move part i (centre, normal and stored key points) by q = R p + t."""
         self.centres[i] = R @ self.centres[i] + t
@@ -283,14 +369,16 @@ class PartTracker:
         self.part_keypoints[i] = Keypoints(pk.points @ R.T + t, pk.descriptors, pk.view)
 
     def _carry_lost(self, confirmed: np.ndarray, prev_segment: np.ndarray,
-                    moves: dict[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+                    moves: dict[int, tuple[np.ndarray, np.ndarray]],
+                    unfound: set[int] | frozenset[int] = frozenset()) -> np.ndarray:
         """Carry parts that were not seen along with the parts found on their surface segment.
 
         A part that was on segment S in the previous observation and is lost now moves with
         the parts of S that were found (segments do not cross objects), if they agree to
         within `inlier_threshold` on where its centre went. Its observation stays "not seen";
         only its pose (and so its key points) follow, so that it can be found again instead
-        of staying behind where its object was. Returns (N_old,) bool: carried parts."""
+        of staying behind where its object was. Not on a segment in `unfound` (its segment
+        fit failed) with a single found part. Returns (N_old,) bool: carried parts."""
         cfg = self.config
         carried = np.zeros(len(confirmed), bool)
         # Only parts whose place was known at the previous observation: a part lost for
@@ -298,7 +386,9 @@ class PartTracker:
         recent = self.last_seen >= self.n_steps - 1
         for i in np.flatnonzero(~confirmed & (prev_segment >= 0) & recent[: len(confirmed)]):
             mates = [j for j in moves if prev_segment[j] == prev_segment[i]]
-            if not mates:
+            if not mates or (len(mates) == 1 and int(prev_segment[i]) in unfound):
+                # One part's fit on a segment that as a whole was not found is too weak to
+                # carry others with (a false fit would drag them onto another object).
                 continue
             pred = np.array([moves[j][0] @ self.centres[i] + moves[j][1] for j in mates])
             mid = np.median(pred, axis=0)
@@ -310,18 +400,22 @@ class PartTracker:
             carried[i] = True
         return carried
 
-    def _match_part(self, pk: Keypoints, kps: Keypoints, kp_tree: cKDTree,
+    def _match_part(self, pk: Keypoints, kps: Keypoints, kp_tree: cKDTree | None,
                     centre: np.ndarray) -> np.ndarray:
         """(K, 2) matches (part key point, current key point) for one part.
 
         Only current key points within `search_radius` of the part (a push moves an object
         by centimetres, not across the table) compete, which keeps the ratio test from
-        failing on repeated texture elsewhere in the scene. The ratio test runs per view: a
+        failing on repeated texture elsewhere in the scene (`kp_tree` None: all of them
+        compete, for re-finding a part lost for longer). The ratio test runs per view: a
         point seen in several views has several near-identical descriptors, which would fail
         a test across all views."""
         cfg = self.config
-        near = np.asarray(kp_tree.query_ball_point(centre, cfg.radius + cfg.search_radius),
-                          np.int64)
+        if kp_tree is None:  # the whole scene
+            near = np.arange(len(kps))
+        else:
+            near = np.asarray(kp_tree.query_ball_point(centre, cfg.radius + cfg.search_radius),
+                              np.int64)
         out = []
         for v in np.unique(kps.view[near]):
             in_v = near[kps.view[near] == v]
@@ -359,7 +453,20 @@ class PartTracker:
             out[int(i)] = idx
             kp_idx = self._kp_members(kps, kp_seg, self.centres[i], s)
             if len(kp_idx) >= cfg.min_inliers:
-                self.part_keypoints[i] = kps.take(kp_idx)
+                new = kps.take(kp_idx)
+                step = np.full(len(new), self.n_steps, np.int64)
+                if cfg.model_steps > 1:
+                    # A growing model: what was seen of the part from other sides (carried
+                    # along by its fits) stays matchable when it turns back to them.
+                    keep = self.part_kp_step[i] > self.n_steps - cfg.model_steps
+                    keep &= self.part_kp_step[i] < self.n_steps
+                    old = self.part_keypoints[i].take(np.flatnonzero(keep))
+                    new = Keypoints(np.r_[new.points, old.points],
+                                    np.r_[new.descriptors, old.descriptors],
+                                    np.r_[new.view, old.view])
+                    step = np.r_[step, self.part_kp_step[i][keep]]
+                self.part_keypoints[i] = new
+                self.part_kp_step[i] = step
             n = cloud.normals[idx].sum(axis=0)
             if np.linalg.norm(n) > 1e-9:
                 self.normals[i] = n / np.linalg.norm(n)
@@ -417,6 +524,7 @@ class PartTracker:
         self.last_seen = np.r_[self.last_seen, np.full(len(C), self.n_steps, np.int64)]
         self.part_segment = np.r_[self.part_segment, np.full(len(C), -1, np.int64)]
         self.part_keypoints += [Keypoints.empty() for _ in range(len(C))]
+        self.part_kp_step += [np.zeros(0, np.int64) for _ in range(len(C))]
         got = self._reanchor(cloud, seg, kps, kp_seg, np.arange(start, self.n_parts))
         members.update(got)
         return len(C)
@@ -431,10 +539,16 @@ class PartTracker:
                   if self.part_keypoints else np.zeros((0, 3)))
         kp_desc = (np.concatenate([k.descriptors for k in self.part_keypoints])
                    if self.part_keypoints else np.zeros((0, 128), np.float32))
+        kp_step = (np.concatenate(self.part_kp_step) if self.part_kp_step
+                   else np.zeros(0, np.int64))
+        prev = self._prev_kps or Keypoints.empty()
         np.savez_compressed(buf, centres=self.centres, positions=self.positions,
                             normals=self.normals, born=self.born, last_seen=self.last_seen,
                             part_segment=self.part_segment, lens=lens, kp_pts=kp_pts,
-                            kp_desc=np.round(kp_desc).clip(0, 255).astype(np.uint8))
+                            kp_desc=np.round(kp_desc).clip(0, 255).astype(np.uint8),
+                            kp_step=kp_step, prev_pts=prev.points,
+                            prev_desc=np.round(prev.descriptors).clip(0, 255).astype(np.uint8),
+                            prev_view=prev.view, prev_seg=self._prev_kp_seg)
         return {"config": self.config.to_dict(), "n_steps": self.n_steps,
                 "arrays": base64.b64encode(buf.getvalue()).decode("ascii")}
 
@@ -453,4 +567,12 @@ class PartTracker:
         t.part_keypoints = [
             Keypoints(z["kp_pts"][a:b], z["kp_desc"][a:b].astype(np.float32),
                       np.zeros(b - a, np.int64)) for a, b in zip(starts, ends, strict=True)]
+        # States saved before the growing model and segment fits lack these keys.
+        step = z["kp_step"] if "kp_step" in z else np.full(int(ends[-1]) if len(ends) else 0,
+                                                           t.n_steps, np.int64)
+        t.part_kp_step = [step[a:b] for a, b in zip(starts, ends, strict=True)]
+        if "prev_pts" in z and len(z["prev_pts"]):
+            t._prev_kps = Keypoints(z["prev_pts"], z["prev_desc"].astype(np.float32),
+                                    z["prev_view"])
+            t._prev_kp_seg = z["prev_seg"]
         return t

@@ -164,3 +164,106 @@ def test_config_validation() -> None:
         TrackerConfig(min_inliers=2)
     with pytest.raises(ValueError):
         PartTracker().step([], np.random.default_rng(0))
+
+
+def test_a_part_without_key_points_reads_its_movement_off_its_segment(
+        apart_scene: PybulletRobot) -> None:
+    """Segment fits: a part whose own key points cannot be matched is still seen moving,
+    by the fit of its surface segment; without segment fits it is not seen."""
+    robot = apart_scene
+    saved = robot.save_state()
+    try:
+        tracker = PartTracker()
+        tracker.first(_views(robot.observe()))
+        _, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
+                                robot.link_object)
+        on0 = np.flatnonzero(objs == 0)
+        # a part of object 0 that shares its segment with others
+        shared = [i for i in on0 if np.sum(tracker.part_segment[on0]
+                                           == tracker.part_segment[i]) >= 2]
+        assert shared
+        j = int(shared[0])
+        # its key points no longer describe anything in the scene: its own fit must fail
+        pk = tracker.part_keypoints[j]
+        tracker.part_keypoints[j] = type(pk)(pk.points, np.zeros_like(pk.descriptors) + 255.0,
+                                             pk.view)
+        state = tracker.save()
+        plan = plan_push(tracker.last.cloud.points, tracker.centres[j], tracker.normals[j])
+        robot.push(plan.start, plan.direction, plan.distance)
+        views = _views(robot.observe())
+        with_seg = PartTracker.load(state)
+        without = PartTracker.load({**state, "config": {**state["config"],
+                                                        "segment_fit": False}})
+        r_with = with_seg.step(views, np.random.default_rng(0))
+        r_without = without.step(views, np.random.default_rng(0))
+        assert r_without.observed[j] == -1
+        assert r_with.observed[j] == 1
+        # its centre followed its object (the truth: object 0's link motion)
+        assert r_with.displacement[j] > 0.03
+        # parts of the other objects: nothing is seen moving either way
+        others = np.flatnonzero(objs != 0)
+        assert np.all(r_with.observed[others] <= 0)
+    finally:
+        robot.restore_state(saved)
+
+
+def test_a_part_lost_for_longer_is_found_again_anywhere(apart_scene: PybulletRobot) -> None:
+    """Re-finding: object 1 is taken away for two observations and put back 15 cm off; its
+    parts are looked for in the whole scene, found, and their centres follow the object
+    (their observation stays "not seen": when it moved is not known)."""
+    robot = apart_scene
+    saved = robot.save_state()
+    try:
+        cfg = TrackerConfig(search_radius=0.0)  # local search: within r of a part only
+        tracker = PartTracker(cfg)
+        tracker.first(_views(robot.observe()))
+        links, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
+                                    robot.link_object)
+        on1 = np.flatnonzero(objs == 1)
+        assert len(on1) >= 2
+        before = tracker.centres[on1].copy()
+        robot.move_object(1, 1.6, -0.8, -0.3)  # out of every view
+        tracker.step(_views(robot.observe()), np.random.default_rng(0))
+        tracker.step(_views(robot.observe()), np.random.default_rng(1))
+        robot.move_object(1, 0.50, -0.25, -0.3)  # back, 15 cm from where it was
+        views = _views(robot.observe())
+        state = tracker.save()
+        no_refind = PartTracker.load({**state, "config": {**state["config"], "refind": False}})
+        res = tracker.step(views, np.random.default_rng(2))
+        no_refind.step(views, np.random.default_rng(2))
+        moved = np.linalg.norm(tracker.centres[on1] - before, axis=1)
+        stayed = np.linalg.norm(no_refind.centres[on1] - before, axis=1)
+        # without re-finding none is found where the object went
+        assert not np.any(stayed > 0.1)
+        # with it, most of its parts are, and carried about as far as the object went
+        found = moved > 0.1
+        assert found.mean() >= 0.6
+        assert np.all(np.abs(moved[found] - np.hypot(0.08, 0.13)) < 0.03)
+        # found again after a loss: moved, but when is not known
+        assert np.all(res.observed[on1[found]] == -1)
+        # the other objects' parts: found still (and not carried off)
+        others = np.flatnonzero(objs != 1)
+        assert np.all(res.observed[others] <= 0)
+    finally:
+        robot.restore_state(saved)
+
+
+def test_growing_model_keeps_key_points_of_earlier_observations(
+        apart_scene: PybulletRobot) -> None:
+    """model_steps = 2: after a second observation a seen part holds the key points of both;
+    the state round-trips with them."""
+    tracker = PartTracker(TrackerConfig(model_steps=2))
+    tracker.first(_views(apart_scene.observe()))
+    n0 = [len(k) for k in tracker.part_keypoints]
+    res = tracker.step(_views(apart_scene.observe()), np.random.default_rng(0))
+    seen = np.flatnonzero(res.observed[: len(n0)] == 0)
+    assert len(seen) > 3
+    for i in seen:
+        steps = tracker.part_kp_step[i]
+        assert len(tracker.part_keypoints[i]) > n0[i]
+        assert set(steps.tolist()) == {0, 1}
+    again = PartTracker.load(tracker.save())
+    for a, b in zip(again.part_kp_step, tracker.part_kp_step, strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError):
+        TrackerConfig(model_steps=0)

@@ -28,3 +28,8 @@ def test_pipeline_bench_smoke(tmp_path, capsys) -> None:
     assert log.n_steps == 2 and log.ground_truth is not None
     assert log.provenance["settings"]["part_radius"] == 0.06
     assert main(["bench", "pipeline", "--scenes", "0"]) == 2
+    # tracker overrides: recorded in the config; a bad one is refused before anything runs
+    assert summary["config"]["tracker"]["segment_fit"] is True
+    for bad in ("nope=1", "model_steps=two", "refind=maybe", "model_steps=0"):
+        assert main(["bench", "pipeline", "--tracker", bad, "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
