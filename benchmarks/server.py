@@ -257,6 +257,7 @@ def _start_server(db: Path, port: int, viser_port: int, args: argparse.Namespace
     env = {
         **os.environ,
         "NUDGE_OPERATOR_TOKEN": TOKEN,
+        "NUDGE_DEFAULT_SESSION": "false",
         "NUDGE_SAMPLES": str(args.samples),
         "NUDGE_VIEWER_CYCLE_S": str(args.cycle),
     }

@@ -76,6 +76,8 @@ def create_app(settings: Settings) -> FastAPI:
             viewer.start()
             app.state.viewer = viewer
         await manager.restore()
+        if settings.default_session and not manager.sessions and manager.robot.factory is not None:
+            await manager.create("segmentation", None, None, "manual")
         app.state.lag = LoopLag()
         probe = asyncio.create_task(app.state.lag.run())
         try:

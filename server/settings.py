@@ -49,6 +49,9 @@ class Settings(BaseSettings):
     alternatives: int = Field(5, ge=1, le=50)
     #: start the viser 3-D view (off in some tests).
     viewer: bool = True
+    #: on a database with no sessions, open a segmentation session on the default scene at
+    #: start, so the page shows the robot's scene at once (off in tests that count sessions)
+    default_session: bool = True
     #: recognition stops proposing below this entropy of P(object), nats, or after this many
     #: rotations (the paper: 0.1 and 15)
     recognition_entropy_stop: float = Field(0.1, ge=0.0, allow_inf_nan=False)

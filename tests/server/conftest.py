@@ -24,6 +24,7 @@ def make_settings(db: Path, **kw: Any) -> Settings:
         "viewer": False,
         "samples": 40,
         "compute": "thread",
+        "default_session": False,
     }
     base.update(kw)
     return Settings(**base)

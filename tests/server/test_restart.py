@@ -25,7 +25,7 @@ def free_port() -> int:
 
 
 def start(db: Path, port: int, *extra: str, viewer: bool = False) -> subprocess.Popen:
-    env = {**os.environ, "NUDGE_OPERATOR_TOKEN": TOKEN, "NUDGE_SAMPLES": "40"}
+    env = {**os.environ, "NUDGE_DEFAULT_SESSION": "false", "NUDGE_OPERATOR_TOKEN": TOKEN, "NUDGE_SAMPLES": "40"}
     env["NUDGE_VIEWER"] = "true" if viewer else "false"
     proc = subprocess.Popen(
         [*NUDGE, "serve", "--port", str(port), "--db", str(db), *extra],
@@ -138,6 +138,14 @@ def test_serve_defaults_print_the_url_and_serve_the_page(tmp_path: Path, servers
     cfg = httpx.get(f"http://127.0.0.1:{port}/api/config").json()
     assert cfg["robot"] == "sim" and cfg["viser_url"] == f"http://127.0.0.1:{vport}/"
     assert httpx.get(f"http://127.0.0.1:{vport}/", timeout=10).status_code == 200
+    # a segmentation session on the default scene is open from the start, and the simulated
+    # robot looks at it: its proposal comes with parts
+    listed = httpx.get(f"http://127.0.0.1:{port}/api/sessions").json()
+    assert [(s["kind"], s["mode"]) for s in listed] == [("segmentation", "manual")]
+    sid = listed[0]["id"]
+    p = httpx.get(f"http://127.0.0.1:{port}/api/sessions/{sid}/proposal", timeout=120)
+    assert p.status_code == 200, p.text
+    assert httpx.get(f"http://127.0.0.1:{port}/api/sessions/{sid}").json()["n_parts"] > 3
     # the generated token is the one that works
     r = httpx.post(f"http://127.0.0.1:{port}/api/sessions", json={}, headers={"Authorization": f"Bearer {token}"})
     assert r.status_code == 201

@@ -32,7 +32,7 @@ def free_port() -> int:
 @pytest.fixture()
 def server(tmp_path: Path):
     port, vport = free_port(), free_port()
-    env = {**os.environ, "NUDGE_OPERATOR_TOKEN": TOKEN, "NUDGE_SAMPLES": "60"}
+    env = {**os.environ, "NUDGE_DEFAULT_SESSION": "false", "NUDGE_OPERATOR_TOKEN": TOKEN, "NUDGE_SAMPLES": "60"}
     proc = subprocess.Popen(
         [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main())",
          "serve", "--port", str(port), "--viser-port", str(vport), "--db", str(tmp_path / "web.db"),
