@@ -71,8 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-frames", type=int, default=320, help="frames per object when teaching")
     parser.add_argument("--outside-sigmas", type=float, default=6.0,
                         help="likelihood cap: a view costs a hypothesis at most this many sigmas")
-    parser.add_argument("--sigma-scale", type=float, default=1.0,
-                        help="multiply the calibrated likelihood scale by this")
+    parser.add_argument("--sigma-scale", type=float, default=2.0,
+                        help="likelihood scale: this times the quantile below")
     parser.add_argument("--sigma-quantile", type=float, default=0.5,
                         help="likelihood scale: this quantile of held-out view-to-map distances")
     parser.add_argument("--timing-reps", type=int, default=200,
@@ -91,6 +91,8 @@ def _check(args: argparse.Namespace) -> list[str]:
         raise ValueError("need --trials >= 1, --iterations >= 0, --particles >= 5, --max-frames >= 2")
     if args.grasp_jitter < 0:
         raise ValueError("--grasp-jitter must be non-negative")
+    if args.sigma_scale <= 0 or not 0 <= args.sigma_quantile <= 1 or args.outside_sigmas <= 0:
+        raise ValueError("need --sigma-scale > 0, --sigma-quantile in [0, 1], --outside-sigmas > 0")
     return methods
 
 
@@ -265,7 +267,7 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
     teach_s = time.perf_counter() - t_teach
     maps = lib.maps()
     pmaps = PlanningMaps(maps)
-    sigma = lib.calibrated_sigma(args.sigma_quantile) * args.sigma_scale
+    sigma = lib.calibrated_sigma(args.sigma_quantile, args.sigma_scale)
     knn = lib.knn()
 
     root = np.random.SeedSequence(args.seed)
@@ -366,6 +368,8 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
     config = {"objects": args.objects, "trials": args.trials, "iterations": args.iterations,
               "methods": methods, "particles": args.particles, "grasp_jitter_deg": args.grasp_jitter,
               "max_frames": args.max_frames, "seed": args.seed, "stop_entropy": 0.1,
+              "sigma_quantile": args.sigma_quantile, "sigma_scale": args.sigma_scale,
+              "outside_sigmas": args.outside_sigmas,
               "planner": {"grid": [9, 14], "n_heaviest": 300, "alpha": 1.0, "beta": 0.1,
                           "max_levels": {"variance": 3, "entropy": 2}, "entropy_observations": 50},
               "renderer": "pybullet TinyRenderer", "image": [robot_cfg.width, robot_cfg.height],
