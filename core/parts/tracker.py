@@ -26,8 +26,10 @@ Deviations from the paper, each switchable in `TrackerConfig`:
   key points of the whole scene, not only near where it was last, so that it is found again
   wherever its object went meanwhile (found after a loss and displaced = "not seen" this
   step, as when it was moved is not known).
-- A growing model (`model_steps`, off by default): a part keeps the key points of its last
-  few observations, carried along by its fits.
+- A growing model (`model_steps`): a part keeps the key points of its last few
+  observations, carried along by its fits, so that a side seen before is recognised when the
+  object turns it back into view. They are a fallback, tried after the latest key points and
+  the segment's fit, because stale key points cause more false fits.
 - Carried along (`carry_lost`): a part still not found moves with the found parts of its
   segment, but not with a single one when the segment as a whole was not found.
 
@@ -79,7 +81,8 @@ class TrackerConfig:
         refind: a part lost before the previous observation is looked for among all key
             points of the scene, not only within `search_radius` of where it was.
         model_steps: a part's key point model holds what was seen of it in its last
-            `model_steps` observations (1: the latest only, as the paper).
+            `model_steps` observations (1: the latest only, as the paper); the older ones
+            are tried only when neither the latest nor the segment's fit found the part.
     """
 
     radius: float = 0.06
@@ -249,43 +252,30 @@ class PartTracker:
         confirmed = np.zeros(n_old, bool)
         prev_segment = self.part_segment.copy()
         moves: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        unfound: set[int] = set()
         if n_old and rng is not None and len(kps):
             kp_tree = cKDTree(kps.points)
             recent = self.last_seen >= self.n_steps - 1
+            steps = [self.part_kp_step[i] for i in range(n_old)]
+            # 1. Each part by its latest key points (the paper's tracking).
             for i in range(n_old):
-                pk = self.part_keypoints[i]
-                if len(pk) < cfg.min_inliers:
-                    continue
-                pairs = self._match_part(pk, kps, kp_tree, self.centres[i])
-                n_match[i] = len(pairs)
-                fit = self._ransac(pk.points, kps.points, pairs, rng)
-                if fit is None and cfg.refind and not recent[i]:
-                    # Lost for more than a step: its object may have gone anywhere since.
-                    pairs = self._match_part(pk, kps, None, self.centres[i])
-                    n_match[i] = max(n_match[i], len(pairs))
-                    fit = self._ransac(pk.points, kps.points, pairs, rng)
-                if fit is None:
-                    continue
-                n_inl[i] = fit.n_inliers
-                c_new = fit.apply(self.centres[i])  # the paper's transform
-                disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
-                observed[i] = 1 if disp[i] > cfg.move_threshold else 0
-                if observed[i] == 1 and self.last_seen[i] < self.n_steps - 1:
-                    # Found again after being lost: it moved, but not necessarily now.
-                    observed[i] = -1
-                self.last_seen[i] = self.n_steps
-                # The part is carried along by the least-squares fit on the inliers (steadier
-                # than a 3-point sample; the moved/still decision above is the paper's).
-                inl = pairs[fit.inliers]
-                R_ls, t_ls = fit_rigid(pk.points[inl[:, 0]], kps.points[inl[:, 1]])
-                self._carry(i, R_ls, t_ls)
-                moves[i] = (R_ls, t_ls)
-                confirmed[i] = True
-        unfound: set[int] = set()
-        if (cfg.segment_fit and cfg.segments is not None and rng is not None and len(kps)
-                and self._prev_kps is not None and n_old):
-            unfound = self._segment_fits(kps, rng, confirmed, prev_segment, moves, observed,
-                                         disp, n_match, n_inl)
+                latest = (np.flatnonzero(steps[i] == steps[i].max()) if len(steps[i])
+                          else np.zeros(0, np.int64))
+                self._track_part(i, self.part_keypoints[i].take(latest), kps, kp_tree,
+                                 bool(recent[i]), rng, observed, disp, n_match, n_inl,
+                                 moves, confirmed)
+            # 2. Parts not found read off their segment's fit.
+            if (cfg.segment_fit and cfg.segments is not None and self._prev_kps is not None):
+                unfound = self._segment_fits(kps, rng, confirmed, prev_segment, moves,
+                                             observed, disp, n_match, n_inl)
+            # 3. Parts still not found by everything their model holds (a growing model is a
+            # fallback: its older key points are where stale matches come from).
+            if cfg.model_steps > 1:
+                for i in np.flatnonzero(~confirmed):
+                    if len(steps[i]) and steps[i].min() < steps[i].max():
+                        self._track_part(int(i), self.part_keypoints[i], kps, kp_tree,
+                                         bool(recent[i]), rng, observed, disp, n_match,
+                                         n_inl, moves, confirmed)
         if self.config.carry_lost and cfg.segments is not None and moves:
             confirmed |= self._carry_lost(confirmed, prev_segment, moves, unfound)
         self._prev_kps, self._prev_kp_seg = kps, kp_seg
@@ -307,6 +297,43 @@ class PartTracker:
         pad = np.zeros(n_new, np.int64)
         return StepResult(observed, n_new, np.r_[disp, np.full(n_new, np.nan)],
                           np.r_[n_match, pad], np.r_[n_inl, pad])
+
+    def _track_part(self, i: int, pk: Keypoints, kps: Keypoints, kp_tree: cKDTree,
+                    recent: bool, rng: np.random.Generator, observed: np.ndarray,
+                    disp: np.ndarray, n_match: np.ndarray, n_inl: np.ndarray,
+                    moves: dict[int, tuple[np.ndarray, np.ndarray]],
+                    confirmed: np.ndarray) -> None:
+        """Match part i's key points `pk` near it (and, lost before the previous observation,
+        in the whole scene), fit by RANSAC (Sec. III-B); if accepted, decide moved/still and
+        carry the part. Updates the arrays and `moves` in place."""
+        cfg = self.config
+        if len(pk) < cfg.min_inliers:
+            return
+        pairs = self._match_part(pk, kps, kp_tree, self.centres[i])
+        n_match[i] = max(n_match[i], len(pairs))
+        fit = self._ransac(pk.points, kps.points, pairs, rng)
+        if fit is None and cfg.refind and not recent:
+            # Lost for more than a step: its object may have gone anywhere since.
+            pairs = self._match_part(pk, kps, None, self.centres[i])
+            n_match[i] = max(n_match[i], len(pairs))
+            fit = self._ransac(pk.points, kps.points, pairs, rng)
+        if fit is None:
+            return
+        n_inl[i] = fit.n_inliers
+        c_new = fit.apply(self.centres[i])  # the paper's transform
+        disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
+        observed[i] = 1 if disp[i] > cfg.move_threshold else 0
+        if observed[i] == 1 and not recent:
+            # Found again after being lost: it moved, but not necessarily now.
+            observed[i] = -1
+        self.last_seen[i] = self.n_steps
+        # The part is carried along by the least-squares fit on the inliers (steadier than a
+        # 3-point sample; the moved/still decision above is the paper's).
+        inl = pairs[fit.inliers]
+        R_ls, t_ls = fit_rigid(pk.points[inl[:, 0]], kps.points[inl[:, 1]])
+        self._carry(i, R_ls, t_ls)
+        moves[i] = (R_ls, t_ls)
+        confirmed[i] = True
 
     def _ransac(self, P: np.ndarray, Q: np.ndarray, pairs: np.ndarray,
                 rng: np.random.Generator) -> RigidFit | None:

@@ -267,3 +267,34 @@ def test_growing_model_keeps_key_points_of_earlier_observations(
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError):
         TrackerConfig(model_steps=0)
+
+
+def test_older_key_points_find_a_part_its_latest_do_not(apart_scene: PybulletRobot) -> None:
+    """The growing model as a fallback: part j's latest key points match nothing; with
+    model_steps = 2 its key points of the observation before find it (seen moving after a
+    push of its object), with model_steps = 1 it is not seen."""
+    robot = apart_scene
+    saved = robot.save_state()
+    try:
+        tracker = PartTracker(TrackerConfig(model_steps=2, segment_fit=False,
+                                            carry_lost=False))
+        tracker.first(_views(robot.observe()))
+        tracker.step(_views(robot.observe()), np.random.default_rng(0))
+        _, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
+                                robot.link_object)
+        j = int(np.flatnonzero(objs[: len(tracker.born)] == 0)[0])
+        pk, steps = tracker.part_keypoints[j], tracker.part_kp_step[j]
+        assert set(steps.tolist()) == {0, 1}
+        desc = pk.descriptors.copy()
+        desc[steps == 1] = 255.0  # the latest look at it matches nothing
+        tracker.part_keypoints[j] = type(pk)(pk.points, desc, pk.view)
+        state = tracker.save()
+        plan = plan_push(tracker.last.cloud.points, tracker.centres[j], tracker.normals[j])
+        robot.push(plan.start, plan.direction, plan.distance)
+        views = _views(robot.observe())
+        one = PartTracker.load({**state, "config": {**state["config"], "model_steps": 1}})
+        two = PartTracker.load(state)
+        assert one.step(views, np.random.default_rng(3)).observed[j] == -1
+        assert two.step(views, np.random.default_rng(3)).observed[j] == 1
+    finally:
+        robot.restore_state(saved)
