@@ -39,8 +39,8 @@ class _Parser(argparse.ArgumentParser):
         raise ValueError(message)
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="python -m robots.inhand_library", description=__doc__.splitlines()[0])
+def _parser(prog: str = "python -m robots.inhand_library") -> argparse.ArgumentParser:
+    p = _Parser(prog=prog, description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("teach", help="explore objects in the hand and add them")
     t.add_argument("library")
@@ -156,12 +156,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                            for it in rec.history]}
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, prog: str = "python -m robots.inhand_library") -> int:
     try:
-        args = _parser().parse_args(argv)
+        args = _parser(prog).parse_args(argv)
         result = run(args)
     except ValueError as exc:
-        print(f"inhand_library: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     json.dump(result, sys.stdout)
     sys.stdout.write("\n")

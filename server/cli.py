@@ -1,4 +1,4 @@
-"""The `nudge` command line: serve, segment, bench, reperceive.
+"""The `nudge` command line: serve, segment, bench, reperceive, library.
 
 Errors the user can fix (a malformed log, a bad flag) print one line on stderr and exit with
 status 2; nothing is written in that case.
@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_serve(sub)
     _add_segment(sub)
     _add_reperceive(sub)
+    lib = sub.add_parser("library", help="the recognition object library: teach, list, rename, "
+                         "delete, recognise (nudge library -h)", add_help=False)
+    lib.add_argument("rest", nargs=argparse.REMAINDER, help="the library command and its flags")
     b = sub.add_parser("bench", help="run an experiment, print one JSON summary")
     b.add_argument("name", choices=sorted(BENCHES))
     b.add_argument("rest", nargs=argparse.REMAINDER, help="the experiment's own flags")
@@ -113,6 +116,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from server.main import serve
 
             return serve(args)
+        if args.command == "library":
+            from robots.inhand_library import main as library_main
+
+            return library_main(args.rest, prog="nudge library")
         if args.command == "reperceive":
             from robots.reperceive import run_reperceive
 

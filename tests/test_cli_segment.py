@@ -93,3 +93,9 @@ def test_errors_are_one_line_and_exit_2(tmp_path, capsys, log, flags, words):
 def test_missing_file_is_exit_2(tmp_path, capsys):
     assert main(["segment", str(tmp_path / "nope.json")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_library_subcommand_reports_errors_as_one_line(tmp_path, capsys):
+    assert main(["library", "list", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("nudge library: error:") and "not a recognition library" in err[-1]
