@@ -84,3 +84,26 @@ def test_learning_from_labelled_logs_skips_unusable_ones():
         assert "no labelled scene" in str(exc)
     else:
         raise AssertionError("learning from nothing succeeded")
+
+
+def test_with_the_clue_mi_prefers_the_ambiguous_cluster():
+    from core.segmentation.gibbs import GibbsConfig, VisualPrior, sample_posterior
+    from core.segmentation.interaction_log import InteractionLog
+    from core.segmentation.movement import Rates
+    from core.segmentation.mutual_information import mutual_information
+
+    # three touching objects of two parts each, and one object standing 40 cm away
+    cluster = [[0.50, 0.00], [0.52, 0.01], [0.55, 0.03], [0.57, 0.02], [0.53, 0.06], [0.51, 0.05]]
+    far = [[0.50, 0.40], [0.52, 0.41]]
+    positions = np.array([[x, y, 0.02] for x, y in cluster + far])
+    log = InteractionLog(8, np.zeros(0, np.int64), np.zeros((0, 8), np.int8), positions=positions)
+    prior = VisualPrior(sigma=0.02**2, v=0.2**2)
+    config = GibbsConfig(n_samples=2000, fixed_rates=Rates(0.9, 0.1, 0.95, 0.02))
+    rng = np.random.default_rng(0)
+    seen = sample_posterior(log, config, rng, visual=prior)
+    mi = mutual_information(seen, np.arange(8), rng, n_obs=400, n_seg=400)
+    assert mi[:6].min() > mi[6:].max()
+    # the clue is what makes the difference: blind, the isolated parts are no better known
+    blind = sample_posterior(log, config, rng)
+    mi_blind = mutual_information(blind, np.arange(8), rng, n_obs=400, n_seg=400)
+    assert mi_blind[6:].mean() > mi[6:].mean()
