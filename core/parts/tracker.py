@@ -26,10 +26,11 @@ Deviations from the paper, each switchable in `TrackerConfig`:
   key points of the whole scene, not only near where it was last, so that it is found again
   wherever its object went meanwhile (found after a loss and displaced = "not seen" this
   step, as when it was moved is not known).
-- A growing model (`model_steps`): a part keeps the key points of its last few
+- A growing model (`model_steps`, default 3): a part keeps the key points of its last few
   observations, carried along by its fits, so that a side seen before is recognised when the
-  object turns it back into view. They are a fallback, tried after the latest key points and
-  the segment's fit, because stale key points cause more false fits.
+  object turns it back into view (the paper keeps the latest only). `model_fallback` tries
+  the older ones only after the latest key points and the segment's fit failed; measured on
+  8 scenes it was no better (more false movement), so all are matched at once by default.
 - Carried along (`carry_lost`): a part still not found moves with the found parts of its
   segment, but not with a single one when the segment as a whole was not found.
 
@@ -81,8 +82,9 @@ class TrackerConfig:
         refind: a part lost before the previous observation is looked for among all key
             points of the scene, not only within `search_radius` of where it was.
         model_steps: a part's key point model holds what was seen of it in its last
-            `model_steps` observations (1: the latest only, as the paper); the older ones
-            are tried only when neither the latest nor the segment's fit found the part.
+            `model_steps` observations (1: the latest only, as the paper).
+        model_fallback: match the older key points of the model only when neither the
+            latest nor the segment's fit found the part (False: all of them at once).
     """
 
     radius: float = 0.06
@@ -105,7 +107,8 @@ class TrackerConfig:
     carry_lost: bool = True
     segment_fit: bool = True
     refind: bool = True
-    model_steps: int = 1
+    model_steps: int = 3
+    model_fallback: bool = False
 
     def __post_init__(self) -> None:
         if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
@@ -257,11 +260,13 @@ class PartTracker:
             kp_tree = cKDTree(kps.points)
             recent = self.last_seen >= self.n_steps - 1
             steps = [self.part_kp_step[i] for i in range(n_old)]
-            # 1. Each part by its latest key points (the paper's tracking).
+            # 1. Each part by its key points (the paper's tracking; with `model_fallback`
+            # by the latest only).
             for i in range(n_old):
-                latest = (np.flatnonzero(steps[i] == steps[i].max()) if len(steps[i])
-                          else np.zeros(0, np.int64))
-                self._track_part(i, self.part_keypoints[i].take(latest), kps, kp_tree,
+                pk = self.part_keypoints[i]
+                if cfg.model_fallback and len(steps[i]):
+                    pk = pk.take(np.flatnonzero(steps[i] == steps[i].max()))
+                self._track_part(i, pk, kps, kp_tree,
                                  bool(recent[i]), rng, observed, disp, n_match, n_inl,
                                  moves, confirmed)
             # 2. Parts not found read off their segment's fit.
@@ -270,7 +275,7 @@ class PartTracker:
                                              observed, disp, n_match, n_inl)
             # 3. Parts still not found by everything their model holds (a growing model is a
             # fallback: its older key points are where stale matches come from).
-            if cfg.model_steps > 1:
+            if cfg.model_steps > 1 and cfg.model_fallback:
                 for i in np.flatnonzero(~confirmed):
                     if len(steps[i]) and steps[i].min() < steps[i].max():
                         self._track_part(int(i), self.part_keypoints[i], kps, kp_tree,

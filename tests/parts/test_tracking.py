@@ -252,7 +252,7 @@ def test_growing_model_keeps_key_points_of_earlier_observations(
         apart_scene: PybulletRobot) -> None:
     """model_steps = 2: after a second observation a seen part holds the key points of both;
     the state round-trips with them."""
-    tracker = PartTracker(TrackerConfig(model_steps=2))
+    tracker = PartTracker(TrackerConfig(model_steps=2, model_fallback=False))
     tracker.first(_views(apart_scene.observe()))
     n0 = [len(k) for k in tracker.part_keypoints]
     res = tracker.step(_views(apart_scene.observe()), np.random.default_rng(0))
@@ -270,14 +270,14 @@ def test_growing_model_keeps_key_points_of_earlier_observations(
 
 
 def test_older_key_points_find_a_part_its_latest_do_not(apart_scene: PybulletRobot) -> None:
-    """The growing model as a fallback: part j's latest key points match nothing; with
-    model_steps = 2 its key points of the observation before find it (seen moving after a
-    push of its object), with model_steps = 1 it is not seen."""
+    """The growing model (here as a fallback): part j's latest key points match nothing;
+    with model_steps = 2 its key points of the observation before find it (seen moving after
+    a push of its object), with model_steps = 1 it is not seen."""
     robot = apart_scene
     saved = robot.save_state()
     try:
-        tracker = PartTracker(TrackerConfig(model_steps=2, segment_fit=False,
-                                            carry_lost=False))
+        tracker = PartTracker(TrackerConfig(model_steps=2, model_fallback=True,
+                                            segment_fit=False, carry_lost=False))
         tracker.first(_views(robot.observe()))
         tracker.step(_views(robot.observe()), np.random.default_rng(0))
         _, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
