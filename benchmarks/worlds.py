@@ -17,7 +17,7 @@ import numpy as np
 from core.segmentation.gibbs import GibbsConfig, Posterior, sample_posterior
 from core.segmentation.interaction_log import UNSEEN, InteractionLog
 from core.segmentation.movement import Rates
-from core.segmentation.policy import random_push, rank_pushes
+from core.segmentation.policy import expected_observable, random_push, rank_pushes
 from core.segmentation.synthetic import SyntheticConfig, SyntheticScene
 
 #: Experiment layouts: synthetic settings and the pybullet scene of the same layout.
@@ -161,6 +161,6 @@ def choose(policy: str, world: World, post: Posterior | None, rng: np.random.Gen
     if policy == "mi":
         if post is None:
             raise ValueError("the mutual-information policy needs the posterior")
-        best = rank_pushes(post, cand, rng)[0]
+        best = rank_pushes(post, cand, rng, observable=expected_observable(world.log()))[0]
         return best.part, best.gain
     raise ValueError(f"unknown policy {policy!r}")

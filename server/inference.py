@@ -67,7 +67,10 @@ def belief(
         from core.segmentation.mutual_information import mutual_information
 
         cand = np.asarray(candidates, np.int64)
-        mi = np.asarray(mutual_information(post, cand, stream(seed, STREAM_MI, t)), float)
+        from core.segmentation.policy import expected_observable
+
+        mi = np.asarray(mutual_information(post, cand, stream(seed, STREAM_MI, t),
+                                           observable=expected_observable(log)), float)
         # A NaN gain would make the ranking arbitrary: treat it as no gain, ranked last;
         # ties go to the lower part id (as core.segmentation.policy.rank_pushes).
         key = np.where(np.isfinite(mi), mi, -np.inf)

@@ -161,13 +161,17 @@ def mutual_information(
     n_obs: int = 100,
     n_seg: int = 100,
     n_rates: int | None = None,
+    observable: np.ndarray | None = None,
 ) -> np.ndarray:
     """(len(candidates),) expected information gain in nats of pushing each candidate part.
 
     n_obs is J (joint samples of (s, o)), n_seg is K (posterior samples of s, merged when
     identical), n_rates the rate draws pooled per merged segmentation (None: 16 when there
     are ~100 distinct segmentations, up to 128 when there are few, where they cost little and
-    matter most: with few steps the rate posteriors are broad). Candidates must be born.
+    matter most: with few steps the rate posteriors are broad). `observable` (N,) bool: the
+    parts the next observation is expected to see (default: every part that exists); a part
+    that will not be seen tells nothing, so counting it would credit pushes with information
+    they cannot give. Candidates must be born.
     """
     cand = np.asarray(candidates, dtype=np.int64).reshape(-1)
     active_idx = np.flatnonzero(posterior.active)
@@ -191,7 +195,13 @@ def mutual_information(
     gen_rates = _rate_draws(posterior, pick, inverse, n_u, n_rates, rng)
     _, atom_of_part, first = _atoms(uniq)
     atom_obj = np.ascontiguousarray(uniq[:, first], dtype=np.int64)
-    atom_size = np.bincount(atom_of_part, minlength=len(first)).astype(np.int64)
+    weight = None
+    if observable is not None:
+        observable = np.asarray(observable, bool).reshape(-1)
+        if observable.shape != (posterior.n_parts,):
+            raise ValueError(f"observable must hold {posterior.n_parts} flags")
+        weight = observable[active_idx].astype(np.float64)
+    atom_size = np.bincount(atom_of_part, weights=weight, minlength=len(first)).astype(np.int64)
     n_obj = (uniq.max(axis=1) + 1).astype(np.int64)
     n_r = rates.shape[1]
     width = len(active_idx) + int(n_obj.max()) + 1

@@ -63,3 +63,22 @@ def test_candidates_must_exist():
         mutual_information(post, [5], np.random.default_rng(0))
     with pytest.raises(ValueError):
         random_push([], np.random.default_rng(0))
+
+
+def test_parts_that_will_not_be_seen_carry_no_information():
+    from core.segmentation.policy import expected_observable
+
+    # part 3 was never seen: where it belongs is the open question
+    log = make_log(4, [(0, [1, 1, 0, None]), (2, [0, 0, 1, None]), (0, [1, 1, 0, None])])
+    assert expected_observable(log).tolist() == [True, True, True, False]
+    rng = np.random.default_rng(0)
+    post = sample_posterior(log, GibbsConfig(n_samples=2000), rng)
+    none = mutual_information(post, [0, 2], rng, n_obs=500, n_seg=500, observable=np.zeros(4, bool))
+    assert np.allclose(none, 0.0)
+    all_seen = mutual_information(post, [2], rng, n_obs=2000, n_seg=2000)
+    fewer = mutual_information(post, [2], rng, n_obs=2000, n_seg=2000,
+                               observable=expected_observable(log))
+    # if it will not be seen next either, a push tells little
+    assert fewer[0] < 0.75 * all_seen[0]
+    with pytest.raises(ValueError):
+        mutual_information(post, [2], rng, observable=np.ones(3, bool))
