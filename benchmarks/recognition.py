@@ -75,6 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="likelihood scale: this times the quantile below")
     parser.add_argument("--sigma-quantile", type=float, default=0.5,
                         help="likelihood scale: this quantile of held-out view-to-map distances")
+    parser.add_argument("--planner-temperature", type=float, default=1.0,
+                        help="the expected-entropy planner divides the filter's log-likelihood by this")
     parser.add_argument("--timing-reps", type=int, default=200,
                         help="filter steps timed (planning passes: a tenth / a fortieth of it)")
     parser.add_argument("--seed", type=int, default=0)
@@ -96,13 +98,13 @@ def _check(args: argparse.Namespace) -> list[str]:
     return methods
 
 
-def _planner(criterion: str) -> PlannerConfig:
+def _planner(criterion: str, temperature: float = 1.0) -> PlannerConfig:
     """The planners as benchmarked: the 9 x 14 raster refined to ~0.5 degrees (3 levels) for
     the variance criterion; 2 levels (~2 degrees) and 50 sampled observations for the
     expected entropy, whose passes cost ten times more."""
     if criterion == "entropy":
-        return PlannerConfig(criterion="entropy", max_levels=2, n_observations=50)
-    return PlannerConfig(criterion=criterion, max_levels=3)  # type: ignore[arg-type]
+        return PlannerConfig(criterion="entropy", max_levels=2, n_observations=50, temperature=temperature)
+    return PlannerConfig(criterion=criterion, max_levels=3, temperature=temperature)  # type: ignore[arg-type]
 
 
 def _observe(robot: InHandRobot, target: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -295,7 +297,7 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
                         filter=pf.FilterConfig(particles_per_object=args.particles, sigma=sigma,
                                                outside_sigmas=args.outside_sigmas,
                                                resampling=resampling, region=robot_cfg.region),
-                        planner=_planner(crit),
+                        planner=_planner(crit, args.planner_temperature),
                         region=robot_cfg.region, max_iterations=args.iterations)
                     rec = Recogniser(maps, cfg, pmaps)
                     r = _trial(robot, rec, i, start, rng, args.iterations)

@@ -1,8 +1,11 @@
 """Choosing the next viewpoint (Sec. V-B): expected entropy (Eq. 16-20), the variance
 criterion (Eq. 21-22), and a random planner, searched on a recursive 9 x 14 raster.
 
-Both criteria look at the `n_heaviest` (300) heaviest particles, moved by the candidate
-action (Eq. 11 without noise), and at the features the view maps expect there. For speed the
+Both criteria look at `n_heaviest` (300) particles, moved by the candidate action (Eq. 11
+without noise), and at the features the view maps expect there. The paper takes the 300
+heaviest; here each object gets its share of the 300 slots by its mass (`planning_particles`):
+after bootstrap resampling all weights are equal and "the heaviest" were often one object's
+particles alone, so both criteria planned as if the object were already known. For speed the
 features are projected on their leading principal components (`PlanningMaps`, computed once
 per library); squared distances in that space approximate the full ones.
 
@@ -20,9 +23,9 @@ Departures from the printed equations (the evident intent is implemented):
   hand to where the *pose* is uncertain rather than where the objects differ. The pairwise
   form is `between_objects=False`; the beta term (same object) is unchanged.
 - Eq. (18) carries a spurious minus sign (entropies are positive); E[H] here is the
-  weighted mean of the entropies. Observations z_m are the expected views of the heaviest
-  particles after the move, each with probability proportional to its weight (the paper's
-  p(z_m | a) = 1/M for z_m drawn from the particles).
+  weighted mean of the entropies. Observations z_m are the expected views of M particles
+  drawn by weight (systematically, so deterministically) after the move, each with
+  p(z_m | a) = 1/M as in the paper.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from scipy.special import logsumexp
 from threadpoolctl import threadpool_limits
 
 from core.recognition.particle_filter import FilterConfig, FilterState, entropy, probabilities
+from core.recognition.particle_filter import object_log_mass as pf_object_log_mass
 from core.recognition.view_map import ViewMaps
 from core.recognition.view_sphere import ViewRegion, normalize
 
@@ -52,6 +56,10 @@ class PlannerConfig:
     n_alternatives: ranked alternatives reported beside the proposal.
     between_objects: the alpha term of the variance criterion compares the objects' mean
         expected views (see the module notes); False gives the pairwise sum of Eq. (21).
+    temperature: the expected-entropy criterion divides the filter's log-likelihood by this
+        (a broader likelihood for planning only; 1 = the filter's own). Measured on the
+        boxes, 4 and 16 changed nothing while the particle selection was the fault; kept as
+        a setting for libraries whose maps are worse than their held-out views suggest.
     """
 
     criterion: Literal["variance", "entropy", "random"] = "variance"
@@ -64,12 +72,15 @@ class PlannerConfig:
     n_observations: int = 100
     n_alternatives: int = 5
     between_objects: bool = True
+    temperature: float = 1.0
 
     def __post_init__(self) -> None:
         if self.criterion not in ("variance", "entropy", "random"):
             raise ValueError(f"unknown planner criterion {self.criterion!r}")
         if self.n_heaviest < 1 or self.grid[0] < 1 or self.grid[1] < 1:
             raise ValueError("the planner needs particles and a non-empty raster")
+        if not self.temperature > 0:
+            raise ValueError("the planner's likelihood temperature must be positive")
 
 
 @dataclass(frozen=True)
@@ -122,10 +133,52 @@ class PlanningMaps:
 
 
 def heaviest(state: FilterState, n: int) -> np.ndarray:
-    """Indices of the n heaviest particles (all when there are fewer)."""
+    """Indices of the n heaviest particles (all when there are fewer).
+
+    After bootstrap resampling the weights are (nearly) equal, so which particles are
+    "heaviest" is decided by rounding and may be one object's alone; the planners use
+    `planning_particles`, which keeps every object's share."""
     if n >= len(state.log_weights):
         return np.arange(len(state.log_weights))
     return np.argpartition(-state.log_weights, n - 1)[:n]
+
+
+def planning_particles(state: FilterState, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The n particles the planners look at: indices (n',) and normalised log weights (n',).
+
+    The paper takes the 300 heaviest. With the bootstrap filter every particle of an object
+    carries the same weight, and the objects' per-particle weights differ only by rounding,
+    so the plain 300 heaviest were often all on one object (measured on the 12 boxes: 300 of
+    300 on the leading object at P = 0.45), and both criteria then planned as if the object
+    were known. Here the n slots are shared out among objects in proportion to their mass
+    (largest remainder), each object's heaviest particles fill its slots, and they are
+    reweighted to carry the object's whole mass, so P(object) (Eq. 14) is kept exactly.
+    With the paper's resampling (unequal weights) this still favours the heaviest particles.
+    """
+    lw = state.log_weights
+    if n >= len(lw):
+        return np.arange(len(lw)), lw - logsumexp(lw)
+    k = state.n_objects
+    mass = pf_object_log_mass(state.objects, lw, k)
+    p = np.exp(mass - logsumexp(mass))
+    avail = np.bincount(state.objects, minlength=k)
+    share = p * n
+    slots = np.minimum(np.floor(share).astype(np.int64), avail)
+    # Largest remainder for the slots left, never more than an object has.
+    rem = np.where(slots < avail, share - slots, -np.inf)
+    for j in np.argsort(-rem, kind="stable")[: max(0, n - int(slots.sum()))]:
+        if np.isfinite(rem[j]):
+            slots[j] += 1
+    picked = []
+    for j in np.flatnonzero(slots):
+        members = np.flatnonzero(state.objects == j)
+        top = members[np.argsort(-lw[members], kind="stable")[: slots[j]]]
+        picked.append(top)
+    idx = np.concatenate(picked)
+    obj = state.objects[idx]
+    sel_mass = pf_object_log_mass(obj, lw[idx], k)
+    new_lw = lw[idx] - sel_mass[obj] + mass[obj]
+    return idx, new_lw - logsumexp(new_lw)
 
 
 def _moved(state: FilterState, idx: np.ndarray, current_deg: np.ndarray, candidates_deg: np.ndarray) -> np.ndarray:
@@ -139,9 +192,9 @@ def _moved(state: FilterState, idx: np.ndarray, current_deg: np.ndarray, candida
 def variance_scores(state: FilterState, current_deg: np.ndarray, candidates_deg: np.ndarray,
                     pmaps: PlanningMaps, config: PlannerConfig) -> np.ndarray:
     """D of Eq. (21)-(22) (as corrected, see the module notes) for every candidate, (C,)."""
-    idx = heaviest(state, config.n_heaviest)
+    idx, lw = planning_particles(state, config.n_heaviest)
     obj = state.objects[idx]
-    w = np.exp(state.log_weights[idx] - logsumexp(state.log_weights[idx]))
+    w = np.exp(lw)
     moved = _moved(state, idx, current_deg, candidates_deg)
     c, n = moved.shape[:2]
     z, _ = pmaps.projected.lookup(np.broadcast_to(obj, (c, n)).ravel(), moved.reshape(-1, 2))
@@ -176,25 +229,27 @@ def expected_entropy(state: FilterState, current_deg: np.ndarray, candidates_deg
     (weighted by w_m); P^k(m) proportional to sum_{i in k} w_i p(z_m | x~_i) (Eq. 19), with the
     filter's likelihood; E[H] = sum_m w_m H(P(m)) / sum_m w_m.
     """
-    idx = heaviest(state, config.n_heaviest)
+    idx, lw = planning_particles(state, config.n_heaviest)
     obj = state.objects[idx]
-    lw = state.log_weights[idx] - logsumexp(state.log_weights[idx])
     moved = _moved(state, idx, current_deg, candidates_deg)
     c, n = moved.shape[:2]
     z, inside = pmaps.projected.lookup(np.broadcast_to(obj, (c, n)).ravel(), moved.reshape(-1, 2))
     z = z.reshape(c, n, -1).astype(np.float64)
     inside = inside.reshape(c, n)
-    # Observations: the M heaviest of the particles (M <= n), weighted.
+    # Observations: M particles drawn by weight, systematically (evenly spaced quantiles of
+    # the cumulative weight, so deterministic), each with probability 1/M -- the paper's
+    # p(z_m | a) = 1/M. (The M heaviest were one object's when the weights are equal.)
     m = min(config.n_observations, n)
-    obs = np.argsort(-lw)[:m]
-    w_obs = np.exp(lw[obs] - logsumexp(lw[obs]))
+    cum = np.cumsum(np.exp(lw))
+    obs = np.minimum(np.searchsorted(cum, (np.arange(m) + 0.5) / m * cum[-1]), n - 1)
+    w_obs = np.full(m, 1.0 / m)
     zo = z[:, obs, :]  # (C, M, P)
     sq = np.sum(z * z, axis=2)
     d2 = sq[:, obs][:, :, None] + sq[:, None, :] - 2.0 * np.matmul(zo, np.swapaxes(z, 1, 2))
     d2 = np.maximum(d2, 0.0)
     out2 = (filter_config.outside_sigmas * filter_config.sigma) ** 2
     d2 = np.where(inside[:, None, :], np.minimum(d2, out2), out2)  # the filter's robust cap
-    loglik = -0.5 * d2 / filter_config.sigma**2 + lw[None, None, :]  # (C, M, n)
+    loglik = -0.5 * d2 / (config.temperature * filter_config.sigma**2) + lw[None, None, :]  # (C, M, n)
     k = pmaps.maps.n_objects
     mx = loglik.max(axis=2, keepdims=True)
     lik = np.exp(loglik - mx)
