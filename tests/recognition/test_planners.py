@@ -106,3 +106,45 @@ def test_variance_between_objects_ignores_pose_spread() -> None:
                                        planners.PlannerConfig(between_objects=True, beta=0.0))
     assert pair[0] > pair[1]
     assert between[1] > between[0] and between[0] == pytest.approx(0.0, abs=1e-9)
+
+
+def _bootstrap_like(counts: list[int], probs: list[float], current: np.ndarray) -> pf.FilterState:
+    """A state as the bootstrap filter leaves it: object k's n_k particles share its mass
+    P_k equally, all at `current`."""
+    objects = np.repeat(np.arange(len(counts)), counts)
+    lw = np.concatenate([np.full(n, np.log(p / n)) for n, p in zip(counts, probs, strict=True)])
+    vp = np.repeat(current[None], len(objects), axis=0)
+    return pf.FilterState(objects, vp, lw)
+
+
+def test_planning_particles_keep_every_objects_share() -> None:
+    # As measured on the boxes: P = (.19, .17, .45, .19) over 167/149/381/163 particles.
+    state = _bootstrap_like([167, 149, 381, 163], [0.19, 0.17, 0.45, 0.19], np.array([45.0, 200.0]))
+    # The plain 300 heaviest are all on one object (the one whose mass / count rounds highest).
+    assert np.unique(state.objects[planners.heaviest(state, 300)]).size == 1
+    idx, lw = planners.planning_particles(state, 300)
+    assert idx.size == 300 and np.unique(idx).size == 300
+    # Largest remainder of 300 * P = (57, 51, 135, 57).
+    np.testing.assert_array_equal(np.bincount(state.objects[idx], minlength=4), [57, 51, 135, 57])
+    kept = np.exp(pf.object_log_mass(state.objects[idx], lw, 4))
+    np.testing.assert_allclose(kept, [0.19, 0.17, 0.45, 0.19], rtol=1e-12)
+    # Fewer particles than slots: all of them, weights unchanged.
+    small = _bootstrap_like([3, 2], [0.5, 0.5], np.array([45.0, 200.0]))
+    idx, lw = planners.planning_particles(small, 300)
+    np.testing.assert_array_equal(idx, np.arange(5))
+    np.testing.assert_allclose(lw, small.log_weights, atol=1e-12)
+
+
+@pytest.mark.parametrize("criterion", ["variance", "entropy"])
+def test_planner_sees_both_objects_after_bootstrap_resampling(criterion: str) -> None:
+    # 800 particles with equal object masses but 390 / 410 particles: the 300 heaviest would
+    # all be object 0's, every candidate would score the same and the band would be missed.
+    maps = two_objects()
+    pmaps = planners.PlanningMaps(maps, n_components=4)
+    current = np.array([45.0, 180.0])
+    state = _bootstrap_like([390, 410], [0.5, 0.5], current)
+    cfg = planners.PlannerConfig(criterion=criterion)  # type: ignore[arg-type]
+    prop = planners.plan(np.random.default_rng(0), state, current, PAPER_REGION, pmaps,
+                         pf.FilterConfig(sigma=0.2), cfg)
+    assert 238.5 <= prop.viewpoint[1] <= 259.5
+    assert prop.score > 0.1
