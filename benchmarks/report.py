@@ -33,9 +33,11 @@ def provenance(seed: int | None, settings: Mapping[str, Any]) -> dict[str, Any]:
 def curve(rows: Sequence[Sequence[float]] | np.ndarray) -> dict[str, list[float]]:
     """{"mean", "se"} over runs of a (runs, steps) array; se is the standard error."""
     a = np.asarray(rows, dtype=float)
-    n = a.shape[0]
-    se = a.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(a.shape[1])
-    return {"mean": [round(float(v), 4) for v in a.mean(axis=0)],
+    n = np.sum(np.isfinite(a), axis=0)  # NaN: a run that had no value there
+    mean = np.nanmean(np.where(n > 0, a, 0.0), axis=0)
+    var = np.nanvar(np.where(n > 1, a, 0.0), axis=0, ddof=1) if a.shape[0] > 1 else np.zeros(a.shape[1])
+    se = np.where(n > 1, np.sqrt(var / np.maximum(n, 1)), 0.0)
+    return {"mean": [round(float(v), 4) for v in mean],
             "se": [round(float(v), 4) for v in se]}
 
 

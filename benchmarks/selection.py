@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> dict:
     q = {p: np.zeros((args.trials, horizon + 1)) for p in POLICIES}
     on_new = {p: np.zeros((args.trials, args.selected_pushes)) for p in POLICIES}
     select_s = []
+    no_push = 0
     bar = tqdm(total=args.trials * (args.random_pushes + 2 * args.selected_pushes),
                desc="pushes", unit="push")
     for trial, ss in enumerate(trial_ss):
@@ -64,7 +65,8 @@ def run(args: argparse.Namespace) -> dict:
             prefix = [quality(world.log(), sample_posterior(world.log(), config, rng).coassignment())]
             for _ in range(args.random_pushes):
                 part, _ = choose("random", world, None, rng)
-                world.push(part)
+                if part is not None:  # else every object is out of reach: the log stands
+                    world.push(part)
                 log = world.log()
                 prefix.append(quality(log, sample_posterior(log, config, rng).coassignment()))
                 bar.update(1)
@@ -80,8 +82,12 @@ def run(args: argparse.Namespace) -> dict:
                     part, _ = choose(policy, world, post, rng)
                     if policy == "mi":
                         select_s.append(time.perf_counter() - t0)
-                    on_new[policy][trial, k] = log.ground_truth[part] >= N_IN_REACH
-                    world.push(part)
+                    if part is None:
+                        no_push += 1
+                        on_new[policy][trial, k] = np.nan
+                    else:
+                        on_new[policy][trial, k] = log.ground_truth[part] >= N_IN_REACH
+                        world.push(part)
                     log = world.log()
                     q[policy][trial, args.random_pushes + 1 + k] = quality(
                         log, sample_posterior(log, config, rng).coassignment())
@@ -92,7 +98,8 @@ def run(args: argparse.Namespace) -> dict:
     curves = {p: curve(q[p]) for p in POLICIES}
     curves.update({f"{p}/on_new": curve(on_new[p]) for p in POLICIES})
     figures = {
-        **{f"{p}/share_on_new": round(float(on_new[p].mean()), 3) for p in POLICIES},
+        **{f"{p}/share_on_new": round(float(np.nanmean(on_new[p])), 3) for p in POLICIES},
+        "selections_with_nothing_in_reach": no_push,
         **{f"{p}/final_quality": curves[p]["mean"][-1] for p in POLICIES},
         "mi_beats_random_at_end": bool(curves["mi"]["mean"][-1] > curves["random"]["mean"][-1]),
         "seconds_per_mi_selection": round(float(np.median(select_s)), 3),

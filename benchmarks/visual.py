@@ -81,8 +81,9 @@ def run(args: argparse.Namespace) -> dict:
         world = make_world(args.world, "cluster4", world_ss, max(args.random_pushes, 1))
         try:
             for t in range(args.random_pushes + 1):
-                if t:
-                    world.push(choose("random", world, None, rng)[0])
+                part = choose("random", world, None, rng)[0] if t else None
+                if part is not None:
+                    world.push(part)
                 log = world.log()
                 for m in MODELS:
                     post = sample_posterior(log, config, rng, visual=visual_of[m])
@@ -109,8 +110,11 @@ def run(args: argparse.Namespace) -> dict:
                     if t == args.mi_pushes:
                         break
                     part, _ = choose("mi", world, post, rng)
-                    iso[m][trial, t] = log.ground_truth[part] == ISOLATED
-                    world.push(part)
+                    if part is None:  # nothing within reach any more: the log stands
+                        iso[m][trial, t] = np.nan
+                    else:
+                        iso[m][trial, t] = log.ground_truth[part] == ISOLATED
+                        world.push(part)
                     bar.update(1)
         finally:
             world.close()
@@ -127,7 +131,7 @@ def run(args: argparse.Namespace) -> dict:
         "random/visual_at_or_above_blind_every_push": bool(np.all(vis >= blind - 1e-9)),
         "mi/visual_at_or_above_blind_every_push": bool(np.all(
             np.array(curves["mi/visual"]["mean"]) >= np.array(curves["mi/blind"]["mean"]) - 1e-9)),
-        **{f"mi/{m}/share_on_isolated_first5": round(float(iso[m][:, :5].mean()), 3)
+        **{f"mi/{m}/share_on_isolated_first5": round(float(np.nanmean(iso[m][:, :5])), 3)
            for m in MODELS},
         "map_rates": [round(float(x), 4) for x in rates.as_array()],
     }

@@ -142,7 +142,10 @@ def calibrate_rates(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.S
         world = make_world(kind, "cluster4", world_ss, pushes)
         try:
             for _ in range(pushes):
-                world.push(random_push(world.candidates(), rng))
+                cand = world.candidates()
+                if len(cand) == 0:
+                    break  # every object pushed out of reach
+                world.push(random_push(cand, rng))
             post = sample_posterior(world.log(), GibbsConfig(n_samples=400), rng)
             found.append(post.map_rates().as_array())
         finally:
@@ -153,9 +156,12 @@ def calibrate_rates(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.S
 
 
 def choose(policy: str, world: World, post: Posterior | None, rng: np.random.Generator
-           ) -> tuple[int, float]:
-    """The part the policy pushes, and its expected information gain (NaN for random)."""
+           ) -> tuple[int | None, float]:
+    """The part the policy pushes, and its expected information gain (NaN for random); part
+    None when no part can be pushed (every object out of reach)."""
     cand = world.candidates()
+    if len(cand) == 0:
+        return None, float("nan")
     if policy == "random":
         return random_push(cand, rng), float("nan")
     if policy == "mi":
