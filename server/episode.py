@@ -103,7 +103,8 @@ class RobotEpisode:
 
     def parts(self) -> dict[str, Any]:
         """centres (N, 3) m, normals (N, 3), reachable (N,) bool, clouds: N arrays (M_i, 3)
-        float32 (at most 300 points each, for display)."""
+        float32 (at most 300 points each, for display), cameras: the (4, 4) T_robot_camera
+        of the last observation's views."""
         t = self.tracker
         clouds = []
         members = t.last.members if t.last is not None else [np.zeros(0, int)] * t.n_parts
@@ -117,7 +118,7 @@ class RobotEpisode:
                      for i in range(t.n_parts)]
         self.timings["plan"] = time.perf_counter() - t0
         return {"centres": t.centres.tolist(), "normals": t.normals.tolist(),
-                "reachable": reachable, "clouds": clouds}
+                "reachable": reachable, "clouds": clouds, "cameras": getattr(self, "cameras", [])}
 
     def push(self, part: int, direction: list[float] | None = None) -> dict[str, Any]:
         """Push `part` near its centre along its surface normal reversed (or `direction`),
@@ -191,6 +192,8 @@ class RobotEpisode:
         t0 = time.perf_counter()
         obs = self.robot.observe()
         self.timings["render"] = time.perf_counter() - t0
+        # where the eye-in-hand camera looked from, for the 3-D view's frustums
+        self.cameras = [np.asarray(f.T_robot_camera, float).tolist() for f in obs.frames]
         return obs
 
     def _plan(self, part: int, direction: list[float] | None, strict: bool = False,

@@ -29,6 +29,13 @@ def test_protocol_round(episode: SimEpisode) -> None:
     info = episode.parts()
     assert len(info["centres"]) == len(info["normals"]) == len(info["clouds"]) == n
     assert all(c.dtype == np.float32 and c.shape[1] == 3 for c in info["clouds"])
+    # the camera poses of the views (for the 3-D view's frustums): rigid, above the table,
+    # looking down at the scene (OpenCV camera: +z is the viewing direction)
+    cams = np.asarray(info["cameras"])
+    assert cams.shape == (3, 4, 4)
+    for T in cams:
+        assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
+        assert T[2, 3] > 0.2 and T[2, 2] < -0.3
     part = int(np.flatnonzero(info["reachable"])[0])
     out = episode.push(part)
     assert out["action"] == part
