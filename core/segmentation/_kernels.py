@@ -86,7 +86,7 @@ def _vis(n, sx, sy, sxx, vis_s, vis_v):
 
 
 @njit(cache=True, nogil=True)
-def log_joint(labels, size, counts, sx, sy, sxx, n_active, alpha, fixed, logr, log1mr, lg,
+def log_joint(labels, size, counts, sx, sy, sxx, sn, n_active, alpha, fixed, logr, log1mr, lg,
               use_vis, vis_s, vis_v):
     """log p(s, m, o | a) (+ log p(D_vis | s)) of the current state, up to no constant."""
     total = 0.0
@@ -98,14 +98,14 @@ def log_joint(labels, size, counts, sx, sy, sxx, n_active, alpha, fixed, logr, l
             n_obj += 1
             total += math.lgamma(size[k])
             if use_vis:
-                total += _vis(size[k], sx[k], sy[k], sxx[k], vis_s, vis_v)
+                total += _vis(sn[k], sx[k], sy[k], sxx[k], vis_s, vis_v)
     total += n_obj * math.log(alpha) + math.lgamma(alpha) - math.lgamma(alpha + n_active)
     return total
 
 
 @njit(cache=True, nogil=True)
 def init_state(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx, sy, sxx,
-               free):
+               sn, free):
     """Build the sufficient statistics for `labels` (slot indices) and movement rows M.
 
     Returns the number of free slots (their indices are at the start of `free`).
@@ -120,6 +120,7 @@ def init_state(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts
     sx[:] = 0.0
     sy[:] = 0.0
     sxx[:] = 0.0
+    sn[:] = 0.0
     for i in range(n):
         k = labels[i]
         size[k] += 1
@@ -130,9 +131,11 @@ def init_state(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts
                 cnt1[k, t] += 1
             elif obs[i, t] == 0:
                 cnt0[k, t] += 1
+        # xy[i, 2] is 1 for a part in the visual term, 0 for one left out of it (x, y are 0)
         sx[k] += xy[i, 0]
         sy[k] += xy[i, 1]
         sxx[k] += xy[i, 0] * xy[i, 0] + xy[i, 1] * xy[i, 1]
+        sn[k] += xy[i, 2]
         for w in range(w_words):
             m = M[k, w]
             nm = ~m & valid[w]
@@ -193,7 +196,7 @@ def _draw_row(out, a_i, valid, t_steps, counts, fixed, rates, rng):
 
 
 @njit(cache=True, nogil=True)
-def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx, sy, sxx, free,
+def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx, sy, sxx, sn, free,
           n_free, aux, logw, cand, alpha, n_aux, fixed, rates, logr, log1mr, lg, use_vis, vis_s,
           vis_v, rng):
     """One Gibbs sweep: every part's object (Neal's algorithm 8 with `n_aux` auxiliary
@@ -238,9 +241,11 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
         xi = xy[i, 0]
         yi = xy[i, 1]
         qi = xi * xi + yi * yi
+        wi = xy[i, 2]
         sx[k0] -= xi
         sy[k0] -= yi
         sxx[k0] -= qi
+        sn[k0] -= wi
         was_alone = size[k0] == 0
         if was_alone:
             # its row stops existing: drop its (now all not-pushed) movement entries
@@ -252,6 +257,7 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
             sx[k0] = 0.0
             sy[k0] = 0.0
             sxx[k0] = 0.0
+            sn[k0] = 0.0
             free[n_free] = k0
             n_free += 1
         # --- weights of the existing objects
@@ -259,7 +265,7 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
             counts[NP1], counts[NP0], 1, fixed, logr, log1mr, lg
         )
         n_cand = 0
-        vis_i = _vis(1, xi, yi, qi, vis_s, vis_v) if use_vis else 0.0
+        vis_i = _vis(wi, xi, yi, qi, vis_s, vis_v) if use_vis else 0.0
         for k in range(n_slots):
             if size[k] == 0:
                 continue
@@ -284,8 +290,8 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
             lw += _f(counts[M1] + b1, counts[M0] + b0, 2, fixed, logr, log1mr, lg)
             lw += _f(counts[NM1] + c1, counts[NM0] + c0, 3, fixed, logr, log1mr, lg)
             if use_vis:
-                lw += _vis(size[k] + 1, sx[k] + xi, sy[k] + yi, sxx[k] + qi, vis_s, vis_v)
-                lw -= _vis(size[k], sx[k], sy[k], sxx[k], vis_s, vis_v)
+                lw += _vis(sn[k] + wi, sx[k] + xi, sy[k] + yi, sxx[k] + qi, vis_s, vis_v)
+                lw -= _vis(sn[k], sx[k], sy[k], sxx[k], vis_s, vis_v)
             logw[n_cand] = lw
             cand[n_cand] = k
             n_cand += 1
@@ -365,6 +371,7 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
         sx[k] += xi
         sy[k] += yi
         sxx[k] += qi
+        sn[k] += wi
         labels[i] = k
     # --- movement bits
     for k in range(n_slots):
@@ -437,6 +444,7 @@ def run_chain(labels, O1, O0, A, obs, valid, xy, M, alpha, n_aux, fixed, rates, 
     sx = np.zeros(n_slots)
     sy = np.zeros(n_slots)
     sxx = np.zeros(n_slots)
+    sn = np.zeros(n_slots)
     free = np.zeros(n_slots + 1, np.int64)
     aux = np.zeros((max(n_aux, 1), w_words), np.uint64)
     logw = np.zeros(n_slots + n_aux + 1)
@@ -448,14 +456,14 @@ def run_chain(labels, O1, O0, A, obs, valid, xy, M, alpha, n_aux, fixed, rates, 
     logr = np.log(rates)
     log1mr = np.log1p(-rates)
     n_free = init_state(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
-                        sy, sxx, free)
+                        sy, sxx, sn, free)
     n_rec = 0
     for s in range(n_sweeps):
         n_free = sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx, sy,
-                       sxx, free, n_free, aux, logw, cand, alpha, n_aux, fixed, rates, logr,
+                       sxx, sn, free, n_free, aux, logw, cand, alpha, n_aux, fixed, rates, logr,
                        log1mr, lg, use_vis, vis_s, vis_v, rng)
-        trace[s] = log_joint(labels, size, counts, sx, sy, sxx, n, alpha, fixed, logr, log1mr, lg,
-                             use_vis, vis_s, vis_v)
+        trace[s] = log_joint(labels, size, counts, sx, sy, sxx, sn, n, alpha, fixed, logr, log1mr,
+                             lg, use_vis, vis_s, vis_v)
         if (s >= record_from and (s - record_from) % record_every == record_every - 1
                 and n_rec < out_labels.shape[0]):
             out_labels[n_rec, :] = labels

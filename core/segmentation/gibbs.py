@@ -112,11 +112,22 @@ def pack(log: InteractionLog) -> PackedLog:
 
 
 def spatial_features(log: InteractionLog, index: np.ndarray) -> np.ndarray:
-    """(Na, 2) table-plane (x, y) of the given parts where first seen, centred on the scene."""
+    """(Na, 3): table-plane (x, y) of the given parts where first seen, centred on the scene,
+    and 1 for the parts in the visual term, 0 (at x = y = 0) for those left out of it.
+
+    The clue is the arrangement at the start (Sec. IV-D: "the spatial arrangements of objects
+    in the beginning"): only parts that existed before the first push take part. A part first
+    seen after pushes was seen where its object had been pushed to, so its position would
+    mislead."""
     if log.positions is None:
         raise ValueError("the visual likelihood needs part positions in the log")
-    xy = log.positions[index, :2]
-    return xy - xy.mean(axis=0) if len(xy) else xy
+    out = np.zeros((len(index), 3))
+    initial = log.born[index] == 0
+    if initial.any():
+        xy = log.positions[index[initial], :2]
+        out[initial, :2] = xy - xy.mean(axis=0)
+        out[initial, 2] = 1.0
+    return out
 
 
 def integrated_autocorrelation_time(x: np.ndarray) -> float:
@@ -201,7 +212,7 @@ def sample_posterior(
         xy = np.ascontiguousarray(spatial_features(log, packed.index), dtype=np.float64)
         vis_s, vis_v = float(visual.sigma), float(visual.v)
     else:
-        xy = np.zeros((n_act, 2))
+        xy = np.zeros((n_act, 3))
         vis_s, vis_v = 1.0, 1.0
     fixed = config.fixed_rates is not None
     rates = config.fixed_rates.as_array() if fixed else np.full(4, 0.5)

@@ -135,16 +135,19 @@ def builtin_prior(n_scenes: int = 20, seed: int = 0) -> VisualPrior:
 
 def learn_prior_from_logs(logs: Sequence[InteractionLog]) -> tuple[VisualPrior, int]:
     """Learn sigma, v from the labelled parts of interaction logs (e.g. the operators' ground
-    truth of earlier sessions). Logs without positions or with fewer than two labelled parts
-    are left out. Returns the prior and the number of scenes used; ValueError if none."""
+    truth of earlier sessions), those that existed before the first push. Logs without
+    positions or with fewer than two such labelled parts are left out. Returns the prior and the number of scenes used; ValueError if none."""
     scenes = []
     for log in logs:
         if log.positions is None or log.ground_truth is None:
             continue
-        labelled = np.array([g is not None for g in log.ground_truth])
+        # the clue is the arrangement at the start: parts that existed before the first push
+        initial = log.born == 0
+        labels = [g if initial[i] else None for i, g in enumerate(log.ground_truth)]
+        labelled = np.array([g is not None for g in labels])
         if labelled.sum() < 2:
             continue
-        scenes.append((centred_xy(log.positions, labelled), list(log.ground_truth)))
+        scenes.append((centred_xy(log.positions, labelled), labels))
     if not scenes:
         raise ValueError("no labelled scene with part positions to learn the visual prior from")
     return learn_prior(scenes), len(scenes)

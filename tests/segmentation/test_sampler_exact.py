@@ -111,3 +111,23 @@ def test_map_rates_are_canonical():
     # canonical: a pushed object moves more often than an unpushed one, the observation agrees
     assert rates.theta_p > rates.theta_np
     assert rates.theta_m > rates.theta_nm
+
+
+def test_parts_born_after_pushes_are_left_out_of_the_visual_term():
+    # part 4 first appears after the first push, where its object was pushed to: its position
+    # is no clue to the starting arrangement
+    positions = [[0.0, 0.0, 0.02], [0.03, 0.01, 0.02], [0.2, 0.1, 0.02], [0.22, 0.12, 0.02],
+                 [0.1, 0.05, 0.02]]
+    log = make_log(5, [(0, [1, N, 0, 0, N]), (2, [0, 0, 1, N, 1])], born=[0, 0, 0, 0, 1],
+                   positions=positions)
+    prior = VisualPrior(sigma=0.03**2, v=0.2**2)
+    xy = np.array(positions)[:4, :2]
+    xy = xy - xy.mean(axis=0)
+
+    def vis(labels):
+        return log_marginal(object_stats(xy, list(labels[:4])), prior.sigma, prior.v)
+
+    exact = exact_pair_probabilities(log, visual_log_lik=vis)
+    post = sample_posterior(log, GibbsConfig(n_samples=20000), np.random.default_rng(4),
+                            visual=prior)
+    assert np.abs(post.coassignment() - exact).max() < 0.025
