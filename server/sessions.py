@@ -707,33 +707,41 @@ class Session:
                 if not np.all(np.isfinite(d)) or norm < 1e-6:
                     raise Refused(422, "direction must be a non-zero finite 3-vector")
                 direction = (d / norm).tolist()
-            robot = self.manager.robot
-            async with robot.lock:
-                self.status = "acting"
-                self.publish_state()
-                robot.acting_for = self.id
-                try:
-                    await robot.attach(self)
-                    if self.stopped:
-                        raise Refused(409, "the stop is latched: reset it first")
-                    result = await robot.process.call(
-                        "push", int(part), direction, timeout=self.settings.act_timeout_s
-                    )
-                    parts_info = await robot.process.call("parts")
-                    scene_state = await robot.process.call("save_scene")
-                except RobotRefused as exc:
-                    raise Refused(422, str(exc).split(": ", 1)[-1]) from None
-                except RobotError as exc:
-                    if robot.process.stop_latched or self.stopped:
-                        await self._latch(f"push aborted: {exc}")
-                        raise Refused(409, "push aborted: the stop is latched") from None
-                    self.error = str(exc)
-                    robot.holder = None  # the episode may be broken: reopen on next use
-                    raise
-                finally:
-                    robot.acting_for = None
-                    self.status = "idle"
+            result, parts_info, scene_state = await self._on_robot(
+                "push", "push", (int(part), direction), "parts")
             return await self._record(source, result, parts_info, scene_state, proposal_id, direction)
+
+    async def _on_robot(self, what: str, op: str, args: tuple[Any, ...], info_op: str
+                        ) -> tuple[Any, Any, Any]:
+        """One act of the robot for this session: hold the robot, give it this session's scene,
+        refuse under a latched stop, call `op(*args)`, then read `info_op` and the scene state.
+        A refusal by the robot is 422; a failure under a latched stop latches this session too
+        (409); any other failure marks the episode for reopening and propagates."""
+        robot = self.manager.robot
+        async with robot.lock:
+            self.status = "acting"
+            self.publish_state()
+            robot.acting_for = self.id
+            try:
+                await robot.attach(self)
+                if self.stopped:
+                    raise Refused(409, "the stop is latched: reset it first")
+                result = await robot.process.call(op, *args, timeout=self.settings.act_timeout_s)
+                info = await robot.process.call(info_op)
+                scene_state = await robot.process.call("save_scene")
+            except RobotRefused as exc:
+                raise Refused(422, str(exc).split(": ", 1)[-1]) from None
+            except RobotError as exc:
+                if robot.process.stop_latched or self.stopped:
+                    await self._latch(f"{what} aborted: {exc}")
+                    raise Refused(409, f"{what} aborted: the stop is latched") from None
+                self.error = str(exc)
+                robot.holder = None  # the episode may be broken: reopen on next use
+                raise
+            finally:
+                robot.acting_for = None
+                self.status = "idle"
+        return result, info, scene_state
 
     def _claim(self, proposal_id: str) -> None:
         """Mark the proposal used, or refuse (409) if it is unknown to this state."""
@@ -825,30 +833,8 @@ class Session:
             if proposal_id is not None:
                 self._claim(proposal_id)
             self._check_can_act("recognition")
-            robot = self.manager.robot
-            async with robot.lock:
-                self.status = "acting"
-                self.publish_state()
-                robot.acting_for = self.id
-                try:
-                    await robot.attach(self)
-                    if self.stopped:
-                        raise Refused(409, "the stop is latched: reset it first")
-                    got = await robot.process.call("rotate", [el, az], timeout=self.settings.act_timeout_s)
-                    particles = await robot.process.call("particles")
-                    scene_state = await robot.process.call("save_scene")
-                except RobotRefused as exc:
-                    raise Refused(422, str(exc).split(": ", 1)[-1]) from None
-                except RobotError as exc:
-                    if robot.process.stop_latched or self.stopped:
-                        await self._latch(f"rotation aborted: {exc}")
-                        raise Refused(409, "rotation aborted: the stop is latched") from None
-                    self.error = str(exc)
-                    robot.holder = None
-                    raise
-                finally:
-                    robot.acting_for = None
-                    self.status = "idle"
+            got, particles, scene_state = await self._on_robot(
+                "rotation", "rotate", ([el, az],), "particles")
             probs = [float(p) for p in got["probabilities"]]
             record = {
                 "t": len(self.steps),
@@ -922,18 +908,7 @@ class Session:
         self._check_can_act()
         await self.ensure_started()
         async with self.act_lock:
-            robot = self.manager.robot
-            async with robot.lock:
-                self.status = "acting"
-                try:
-                    await robot.attach(self)
-                    result = await robot.process.call("rescan", timeout=self.settings.act_timeout_s)
-                    parts_info = await robot.process.call("parts")
-                    scene_state = await robot.process.call("save_scene")
-                except RobotRefused as exc:
-                    raise Refused(422, str(exc)) from None
-                finally:
-                    self.status = "idle"
+            result, parts_info, scene_state = await self._on_robot("rescan", "rescan", (), "parts")
             result = {**result, "action": None}
             return await self._record("rescan", result, parts_info, scene_state, None, None)
 

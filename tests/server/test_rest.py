@@ -444,3 +444,15 @@ def test_stop_on_any_session_halts_the_robot(make_client) -> None:
     s = client.get(f"/api/sessions/{busy}").json()
     assert s["stopped"] is True and s["n_steps"] == 0 and s["stop_reason"]
     assert client.get(f"/api/sessions/{other}").json()["stopped"] is True
+
+
+def test_rescan_is_refused_while_the_stop_is_latched(client: TestClient, session_id: str) -> None:
+    sid = session_id
+    _proposal(client, sid)  # the robot has looked
+    assert client.post(f"/api/sessions/{sid}/stop").status_code == 200
+    r = client.post(f"/api/sessions/{sid}/rescan", headers=AUTH)
+    assert r.status_code == 409 and "stop" in r.json()["detail"]
+    assert client.get(f"/api/sessions/{sid}").json()["n_parts"] == len(
+        client.get(f"/api/sessions/{sid}/parts").json()["parts"])
+    assert client.post(f"/api/sessions/{sid}/stop/reset", headers=AUTH).status_code == 200
+    assert client.post(f"/api/sessions/{sid}/rescan", headers=AUTH).status_code == 200
