@@ -62,8 +62,7 @@ def _median_ms(fn, repeats: int) -> float:
 def _tiny_log(rng: np.random.Generator) -> InteractionLog:
     n = int(rng.integers(3, 6))
     t = int(rng.integers(1, 4))
-    obs = rng.integers(-1, 2, size=(t, n))
-    obs[obs == -1] = rng.integers(0, 2, size=int((obs == -1).sum()))
+    obs = rng.integers(0, 2, size=(t, n))
     actions = rng.integers(0, n, size=t)
     return InteractionLog(n, actions, obs)
 
