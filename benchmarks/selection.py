@@ -75,13 +75,18 @@ def run(args: argparse.Namespace) -> dict:
             for policy in POLICIES:
                 world.restore(saved)
                 q[policy][trial, : len(prefix)] = prefix
+                # the posterior of the current log: judged for quality and, for MI, ranked on
+                post, sample_s = None, 0.0
                 for k in range(args.selected_pushes):
                     log = world.log()
                     t0 = time.perf_counter()
-                    post = sample_posterior(log, config, rng) if policy == "mi" else None
+                    if policy == "mi" and post is None:  # after the operator move: new parts
+                        post = sample_posterior(log, config, rng)
+                        sample_s = time.perf_counter() - t0
+                    t0 = time.perf_counter()
                     part, _ = choose(policy, world, post, rng)
                     if policy == "mi":
-                        select_s.append(time.perf_counter() - t0)
+                        select_s.append(sample_s + time.perf_counter() - t0)
                     if part is None:
                         no_push += 1
                         on_new[policy][trial, k] = np.nan
@@ -89,8 +94,10 @@ def run(args: argparse.Namespace) -> dict:
                         on_new[policy][trial, k] = log.ground_truth[part] >= N_IN_REACH
                         world.push(part)
                     log = world.log()
-                    q[policy][trial, args.random_pushes + 1 + k] = quality(
-                        log, sample_posterior(log, config, rng).coassignment())
+                    t0 = time.perf_counter()
+                    post = sample_posterior(log, config, rng)
+                    sample_s = time.perf_counter() - t0
+                    q[policy][trial, args.random_pushes + 1 + k] = quality(log, post.coassignment())
                     bar.update(1)
         finally:
             world.close()
