@@ -147,33 +147,44 @@ def _curve(rows: list[list[float]]) -> dict[str, list[float]]:
 
 def _timings(maps: ViewMaps, pmaps: PlanningMaps, fcfg: pf.FilterConfig, rng: np.random.Generator,
              reps: int = 200) -> dict[str, float]:
-    """Milliseconds: a filter step with 12 objects x 75 particles (maps tiled to 12 objects if
-    the set is smaller), and one pass over the 9 x 14 raster per criterion."""
+    """Milliseconds, the median of repeated single calls (so that a burst of load on a shared
+    machine does not count): a filter step with 12 objects x 75 particles (maps tiled to 12
+    objects if the set is smaller) over `reps` steps, and one pass over the 9 x 14 raster per
+    criterion (a tenth / a fortieth as many). The 90th percentiles and the load average are
+    reported beside them: the machine may be busy."""
     k = maps.n_objects
-    reps = int(np.ceil(12 / k))
-    m12 = ViewMaps(maps.grid, np.concatenate([maps.features] * reps)[:12],
-                   np.concatenate([maps.learned] * reps)[:12])
+    tile = int(np.ceil(12 / k))
+    m12 = ViewMaps(maps.grid, np.concatenate([maps.features] * tile)[:12],
+                   np.concatenate([maps.learned] * tile)[:12],
+                   None if maps.scale is None else np.concatenate([maps.scale] * tile)[:12])
     cfg = pf.FilterConfig(particles_per_object=75, sigma=fcfg.sigma)
     z = m12.features[0, 10, 60]
     state, _ = pf.init(rng, z, m12, cfg)
-    n = max(1, reps)
-    t0 = time.perf_counter()
-    for _ in range(n):
+    state, _ = pf.step(rng, state, np.array([1.0, -2.0]), z, m12, cfg)  # warm caches
+    times = []
+    for _ in range(max(1, reps)):
+        t0 = time.perf_counter()
         state, _ = pf.step(rng, state, np.array([1.0, -2.0]), z, m12, cfg)
-    step_ms = (time.perf_counter() - t0) / n * 1e3
+        times.append(time.perf_counter() - t0)
+    out = {"filter_step_ms_12x75": round(float(np.median(times)) * 1e3, 3),
+           "filter_step_ms_12x75_p90": round(float(np.quantile(times, 0.9)) * 1e3, 3),
+           "filter_step_reps": len(times)}
     pm12 = PlanningMaps(m12, axes_of=pmaps)
-    state12 = state
     cells = RecognitionConfig().region.grid(9, 14)
     current = np.array([45.0, 200.0])
-    out = {"filter_step_ms_12x75": round(step_ms, 3)}
     for crit, reps_ in (("variance", max(1, reps // 10)), ("entropy", max(1, reps // 40))):
         pc = PlannerConfig(criterion=crit)  # type: ignore[arg-type]
-        if reps_ > 1:  # warm up (allocations, caches) unless this is a smoke run
-            _scores(state12, current, cells, pm12, cfg, pc)
-        t0 = time.perf_counter()
+        _scores(state, current, cells, pm12, cfg, pc)  # warm up (allocations, caches)
+        times = []
         for _ in range(reps_):
-            _scores(state12, current, cells, pm12, cfg, pc)
-        out[f"planning_pass_ms_{crit}"] = round((time.perf_counter() - t0) / reps_ * 1e3, 2)
+            t0 = time.perf_counter()
+            _scores(state, current, cells, pm12, cfg, pc)
+            times.append(time.perf_counter() - t0)
+        out[f"planning_pass_ms_{crit}"] = round(float(np.median(times)) * 1e3, 2)
+        out[f"planning_pass_ms_{crit}_p90"] = round(float(np.quantile(times, 0.9)) * 1e3, 2)
+        out[f"planning_pass_reps_{crit}"] = len(times)
+    out["load_average_1min"] = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
+    out["cpu_count"] = os.cpu_count()
     return out
 
 

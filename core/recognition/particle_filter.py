@@ -34,7 +34,6 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
-from scipy.special import logsumexp
 
 from core.recognition.view_map import ViewMaps
 from core.recognition.view_sphere import PAPER_REGION, ViewRegion, normalize
@@ -123,17 +122,27 @@ def log_likelihood(z: np.ndarray, objects: np.ndarray, viewpoints: np.ndarray, m
                    config: FilterConfig) -> tuple[np.ndarray, np.ndarray]:
     """log p(z | x_i) for every particle (N,), and the inside-learned-region flags (N,).
 
-    The corrected Eq. (12): -min(||z - V_est[x_phi]_{x_o}||, outside_sigmas sigma)^2 / (2 sigma^2);
-    outside the learned region the distance is `outside_sigmas * sigma` (so that is also the
-    most one view can cost a hypothesis: a robust likelihood, not in the paper).
+    The corrected Eq. (12): -min(||z - V_est[x_phi]_{x_o}||, outside_sigmas s)^2 / (2 s^2) with
+    s = sigma (times the map's per-cell scale, if it has one); outside the learned region the
+    distance is `outside_sigmas * s` (so that is also the most one view can cost a
+    hypothesis: a robust likelihood, not in the paper).
     """
     z = np.asarray(z, dtype=np.float32)
     if z.shape != (maps.dim,):
         raise ValueError(f"observation has shape {z.shape}, the maps expect ({maps.dim},)")
-    expected, inside = maps.lookup(objects, viewpoints)
-    diff = expected - z
-    d2 = np.einsum("ij,ij->i", diff, diff).astype(np.float64)
-    out2 = (config.outside_sigmas * config.sigma) ** 2
+    rows, on = maps.flat_index(objects, viewpoints)
+    feats, learned, sq = maps.flat()
+    inside = on & learned[rows]
+    # ||e - z||^2 = ||e||^2 - 2 e.z + ||z||^2 with the cells' norms precomputed: one gather and
+    # one matrix-vector product instead of a (N, D) difference (float32 products, float64
+    # sums; the rounding is ~1e-6 of a squared distance, far below what matters here).
+    ez = np.take(feats, rows, axis=0) @ z
+    zz = float(np.dot(z.astype(np.float64), z.astype(np.float64)))
+    d2 = np.maximum(sq[rows] - 2.0 * ez.astype(np.float64) + zz, 0.0)
+    scale = maps.scale_at(rows)
+    if scale is not None:
+        d2 = d2 / (scale * scale)
+    out2 = config.outside_sigmas**2 * config.sigma**2
     # Robust: one view never costs a hypothesis more than being outside the learned region.
     # The maps are interpolated from keyframes and are poor in places; without the cap a
     # single badly learned view could rule out the true object for good.
@@ -141,20 +150,38 @@ def log_likelihood(z: np.ndarray, objects: np.ndarray, viewpoints: np.ndarray, m
     return -0.5 * d2 / config.sigma**2, inside
 
 
-def object_log_mass(objects: np.ndarray, log_weights: np.ndarray, n_objects: int) -> np.ndarray:
-    """log sum_{i: pi_i = k} w_i for every object, (K,); -inf for an object without particles."""
+def _lse(x: np.ndarray) -> float:
+    """log sum exp of a 1-D array (-inf when empty or all -inf); scipy's logsumexp costs ~50
+    microseconds a call in argument handling, a third of a filter step."""
+    if x.size == 0:
+        return -np.inf
+    m = float(np.max(x))
+    if not np.isfinite(m):
+        return m
+    return m + float(np.log(np.sum(np.exp(x - m))))
+
+
+def _group_log_mass(lw: np.ndarray, starts: np.ndarray, ids: np.ndarray, n_objects: int) -> np.ndarray:
+    """log of each group's summed weight, (K,) (-inf for objects without particles): lw (N,)
+    grouped by object, groups beginning at `starts` (G,) holding objects `ids` (G,)."""
     out = np.full(n_objects, -np.inf)
-    order = _grouping(objects)
-    obj = objects[order]
-    lw = log_weights[order]
-    starts = np.flatnonzero(np.r_[True, obj[1:] != obj[:-1]])
     m = np.maximum.reduceat(lw, starts)
     # An object whose weights are all zero has m = -inf; shift by 0 there to avoid inf - inf.
     shift = np.where(np.isfinite(m), m, 0.0)
-    s = np.add.reduceat(np.exp(lw - np.repeat(shift, np.diff(np.r_[starts, len(obj)]))), starts)
+    s = np.add.reduceat(np.exp(lw - np.repeat(shift, np.diff(np.r_[starts, len(lw)]))), starts)
     with np.errstate(divide="ignore"):
-        out[obj[starts]] = shift + np.log(s)
+        out[ids] = shift + np.log(s)
     return out
+
+
+def object_log_mass(objects: np.ndarray, log_weights: np.ndarray, n_objects: int) -> np.ndarray:
+    """log sum_{i: pi_i = k} w_i for every object, (K,); -inf for an object without particles."""
+    if objects.size == 0:
+        return np.full(n_objects, -np.inf)
+    order = _grouping(objects)
+    obj = objects[order]
+    starts = np.flatnonzero(np.r_[True, obj[1:] != obj[:-1]])
+    return _group_log_mass(log_weights[order], starts, obj[starts], n_objects)
 
 
 def _grouping(objects: np.ndarray) -> np.ndarray | slice:
@@ -168,7 +195,7 @@ def _grouping(objects: np.ndarray) -> np.ndarray | slice:
 def probabilities(state: FilterState, n_objects: int) -> np.ndarray:
     """P_t^k of Eq. (14): the normalised weight of each object's particles, (K,)."""
     lm = object_log_mass(state.objects, state.log_weights, n_objects)
-    return np.exp(lm - logsumexp(lm))
+    return np.exp(lm - _lse(lm))
 
 
 def _systematic(rng: np.random.Generator, cum: np.ndarray, n: int) -> np.ndarray:
@@ -206,7 +233,7 @@ def resample(rng: np.random.Generator, objects: np.ndarray, viewpoints: np.ndarr
     rest = n - counts.sum()
     if rest > 0:
         if alive.any():
-            p_sel = np.where(alive, np.exp(sel_mass - logsumexp(sel_mass[alive])), 0.0)
+            p_sel = np.where(alive, np.exp(sel_mass - _lse(sel_mass[alive])), 0.0)
         else:
             p_sel = present / present.sum()
         counts += np.bincount(_systematic(rng, np.cumsum(p_sel), rest), minlength=n_objects)
@@ -240,7 +267,7 @@ def resample(rng: np.random.Generator, objects: np.ndarray, viewpoints: np.ndarr
         lw = mass[new_obj] - np.log(counts[new_obj])
     if log_mass_floor is not None:
         lw = _floor_masses(new_obj, lw, n_objects, log_mass_floor)
-    lw = lw - logsumexp(lw)
+    lw = lw - _lse(lw)
     return new_obj, viewpoints[src].copy(), lw
 
 
@@ -264,22 +291,80 @@ def _floor_masses(objects: np.ndarray, log_weights: np.ndarray, n_objects: int,
     return lw
 
 
+def _bootstrap_grouped(rng: np.random.Generator, objects: np.ndarray, viewpoints: np.ndarray,
+                       log_weights: np.ndarray, n_objects: int, floor: int,
+                       log_mass_floor: float | None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`resample(..., log_weights, log_weights, keep_weights=False, log_mass_floor)` for
+    particles grouped by object (as the filter keeps them), in fewer array passes: the same
+    random draws and the same particles drawn; the new weights and P(object) follow from the
+    object masses directly instead of being summed back from the particles (equal up to
+    rounding, ~1e-15). Returns (objects, viewpoints, log_weights, probabilities (K,))."""
+    n = len(objects)
+    have = np.bincount(objects, minlength=n_objects)
+    present = have > 0
+    if floor * int(present.sum()) > n:
+        raise ValueError(f"a floor of {floor} particles for {n_objects} objects needs more than {n} particles")
+    block = np.cumsum(have) - have  # where each object's particles begin
+    ids = np.flatnonzero(present)
+    mass = _group_log_mass(log_weights, block[ids], ids, n_objects)
+    alive = np.isfinite(mass)
+    if not alive.any() and log_mass_floor is None:
+        raise ValueError("every particle has zero weight: nothing to resample from")
+    counts = np.where(present, floor, 0).astype(np.int64)
+    rest = n - counts.sum()
+    if rest > 0:
+        p_sel = np.exp(mass - _lse(mass[alive])) if alive.any() else present / present.sum()
+        counts += np.bincount(_systematic(rng, np.cumsum(p_sel), rest), minlength=n_objects)
+    # Within-object cumulative weights laid end to end (object k spans (k, k+1]); an object
+    # whose particles all have zero weight is drawn from uniformly (re-injection).
+    with np.errstate(divide="ignore"):
+        grp = np.where(alive, mass, np.log(np.maximum(have, 1)))
+    local = np.exp(np.where(alive[objects], log_weights, 0.0) - grp[objects])
+    cum = np.cumsum(local)
+    st = block[ids]
+    cum = objects + (cum - np.repeat(cum[st] - local[st], have[ids]))
+    new_obj = np.repeat(np.arange(n_objects), counts)
+    u = rng.uniform()
+    rank = np.arange(n) - np.repeat(np.cumsum(counts) - counts, counts)
+    c_new = counts[new_obj]
+    idx = np.searchsorted(cum, new_obj + (u + rank) / c_new, side="left")
+    # Keep every draw inside its own object's block despite rounding at the block edges.
+    first = block[new_obj]
+    idx = np.clip(idx, first, first + have[new_obj] - 1)
+    kept = counts > 0
+    with np.errstate(invalid="ignore"):
+        new_mass = np.where(kept, mass, -np.inf)
+        if log_mass_floor is not None:
+            fin = np.isfinite(new_mass)
+            top = float(new_mass[fin].max()) if fin.any() else 0.0
+            new_mass = np.where(kept, np.maximum(new_mass, top - log_mass_floor), -np.inf)
+    new_mass = new_mass - _lse(new_mass[kept])
+    lw = new_mass[new_obj] - np.log(c_new)
+    return new_obj, viewpoints[idx], lw, np.exp(new_mass)
+
+
 def _update(rng: np.random.Generator, objects: np.ndarray, viewpoints: np.ndarray,
             log_weights: np.ndarray, z: np.ndarray, maps: ViewMaps, config: FilterConfig,
             t: int) -> tuple[FilterState, StepInfo]:
     loglik, inside = log_likelihood(z, objects, viewpoints, maps, config)
     lw = log_weights + loglik
-    evidence = logsumexp(lw)
+    evidence = _lse(lw)
     lw = lw - evidence
     ess = float(1.0 / np.sum(np.exp(2 * lw)))
-    if config.resampling == "bootstrap":
-        new = resample(rng, objects, viewpoints, lw, lw, maps.n_objects, config.floor,
-                       keep_weights=False, log_mass_floor=config.log_mass_floor)
+    if config.resampling == "bootstrap" and isinstance(_grouping(objects), slice):
+        o, v, w, p = _bootstrap_grouped(rng, objects, viewpoints, lw, maps.n_objects, config.floor,
+                                        config.log_mass_floor)
+        state = FilterState(o, v, w, t=t)
     else:
-        new = resample(rng, objects, viewpoints, lw, loglik, maps.n_objects, config.floor,
-                       keep_weights=True, log_mass_floor=config.log_mass_floor)
-    state = FilterState(*new, t=t)
-    p = probabilities(state, maps.n_objects)
+        if config.resampling == "bootstrap":
+            new = resample(rng, objects, viewpoints, lw, lw, maps.n_objects, config.floor,
+                           keep_weights=False, log_mass_floor=config.log_mass_floor)
+        else:
+            new = resample(rng, objects, viewpoints, lw, loglik, maps.n_objects, config.floor,
+                           keep_weights=True, log_mass_floor=config.log_mass_floor)
+        state = FilterState(*new, t=t)
+        p = probabilities(state, maps.n_objects)
     return state, StepInfo(p, entropy(p), float(evidence), ess, float(inside.mean()))
 
 

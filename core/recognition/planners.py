@@ -189,35 +189,57 @@ def _moved(state: FilterState, idx: np.ndarray, current_deg: np.ndarray, candida
     return normalize(state.viewpoints[idx][None, :, :] + a[:, None, :])
 
 
+def _expected_views(state: FilterState, idx: np.ndarray, current_deg: np.ndarray,
+                    candidates_deg: np.ndarray, pmaps: PlanningMaps
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The projected features the maps expect for particles idx after each candidate move,
+    laid out particle-major: (n, C, P) float32 (a view of one (n, C P) block), the
+    inside-learned-region flags (n, C) and the flat map rows (n, C)."""
+    moved = np.swapaxes(_moved(state, idx, current_deg, candidates_deg), 0, 1)  # (n, C, 2)
+    n, c = moved.shape[:2]
+    obj = np.repeat(state.objects[idx], c)
+    proj = pmaps.projected
+    rows, on = proj.flat_index(obj, moved.reshape(-1, 2))
+    feats, learned, _ = proj.flat()
+    z = np.take(feats, rows, axis=0)
+    inside = on & learned[rows]
+    return z.reshape(n, c, -1), inside.reshape(n, c), rows.reshape(n, c)
+
+
 def variance_scores(state: FilterState, current_deg: np.ndarray, candidates_deg: np.ndarray,
                     pmaps: PlanningMaps, config: PlannerConfig) -> np.ndarray:
-    """D of Eq. (21)-(22) (as corrected, see the module notes) for every candidate, (C,)."""
+    """D of Eq. (21)-(22) (as corrected, see the module notes) for every candidate, (C,).
+
+    With per-object weight sums W_k = sum_{i in k} w_i, S_k = sum_{i in k} w_i z_i and
+    Q_k = sum_{i in k} w_i ||z_i||^2 (per candidate), the pairs on one object give
+    sum_{i,j in k} w_i w_j ||z_i - z_j||^2 = 2 W_k Q_k - 2 ||S_k||^2: everything follows from
+    one (K, n) x (n, C P) product, O(N C P).
+    """
     idx, lw = planning_particles(state, config.n_heaviest)
     obj = state.objects[idx]
     w = np.exp(lw)
-    moved = _moved(state, idx, current_deg, candidates_deg)
-    c, n = moved.shape[:2]
-    z, _ = pmaps.projected.lookup(np.broadcast_to(obj, (c, n)).ravel(), moved.reshape(-1, 2))
-    z = z.reshape(c, n, -1).astype(np.float64)
-    sq = np.sum(z * z, axis=2)  # (C, n)
-    # sum_ij w_i w_j ||z_i - z_j||^2 = 2 (sum w)(sum w ||z||^2) - 2 ||sum w z||^2
-    wz = np.einsum("n,cnd->cd", w, z)
-    s_all = 2.0 * w.sum() * (sq @ w) - 2.0 * np.sum(wz * wz, axis=1)
-    onehot = np.zeros((n, pmaps.maps.n_objects))
-    onehot[np.arange(n), obj] = 1.0
-    wk = w @ onehot  # (K,)
-    wsq_k = (sq * w) @ onehot  # (C, K)
-    wz_k = np.einsum("nk,n,cnd->ckd", onehot, w, z)  # (C, K, P)
-    s_same = np.sum(2.0 * wk * wsq_k - 2.0 * np.sum(wz_k * wz_k, axis=2), axis=1)
+    z, _, _ = _expected_views(state, idx, current_deg, candidates_deg, pmaps)  # (n, C, P)
+    n, c, p = z.shape
+    k = pmaps.maps.n_objects
+    wo = np.zeros((k, n))
+    wo[obj, np.arange(n)] = w  # object-membership times weight
+    wk = wo.sum(axis=1)  # (K,)
+    # float64 products: the sums below are differences of large terms.
+    z64 = z.reshape(n, c * p).astype(np.float64)
+    s_k = (wo @ z64).reshape(k, c, p)  # (K, C, P)
+    q_k = wo @ np.einsum("ncp,ncp->nc", z, z, dtype=np.float64)  # (K, C)
+    s_same = np.sum(2.0 * wk[:, None] * q_k - 2.0 * np.einsum("kcp,kcp->kc", s_k, s_k), axis=0)
     if not config.between_objects:
+        s_tot = s_k.sum(axis=0)  # (C, P)
+        s_all = 2.0 * wk.sum() * q_k.sum(axis=0) - 2.0 * np.einsum("cp,cp->c", s_tot, s_tot)
         return config.alpha * (s_all - s_same) + config.beta * s_same
-    # Between objects: the weighted spread of the objects' mean expected features,
-    # sum_kl W_k W_l ||m_k - m_l||^2 = 2 (sum W)(sum W ||m||^2) - 2 ||sum W m||^2.
-    with np.errstate(invalid="ignore", divide="ignore"):
-        m = np.where(wk[None, :, None] > 0, wz_k / wk[None, :, None], 0.0)  # (C, K, P)
-    msq = np.sum(m * m, axis=2)  # (C, K)
-    wm = np.einsum("k,ckd->cd", wk, m)
-    between = 2.0 * wk.sum() * (msq @ wk) - 2.0 * np.sum(wm * wm, axis=1)
+    # Between objects: the weighted spread of the objects' mean expected features m_k,
+    # sum_kl W_k W_l ||m_k - m_l||^2 = 2 (sum W)(sum W ||m||^2) - 2 ||sum W m||^2, and
+    # W_k ||m_k||^2 = ||S_k||^2 / W_k, sum W m = sum S.
+    has = wk > 0
+    wmsq = np.einsum("kcp,kcp->c", s_k[has], s_k[has] / wk[has, None, None])
+    s_tot = s_k.sum(axis=0)
+    between = 2.0 * wk.sum() * wmsq - 2.0 * np.einsum("cp,cp->c", s_tot, s_tot)
     return config.alpha * between + config.beta * s_same
 
 
@@ -231,11 +253,10 @@ def expected_entropy(state: FilterState, current_deg: np.ndarray, candidates_deg
     """
     idx, lw = planning_particles(state, config.n_heaviest)
     obj = state.objects[idx]
-    moved = _moved(state, idx, current_deg, candidates_deg)
-    c, n = moved.shape[:2]
-    z, inside = pmaps.projected.lookup(np.broadcast_to(obj, (c, n)).ravel(), moved.reshape(-1, 2))
-    z = z.reshape(c, n, -1).astype(np.float64)
-    inside = inside.reshape(c, n)
+    zt, inside_t, rows = _expected_views(state, idx, current_deg, candidates_deg, pmaps)
+    n, c = inside_t.shape
+    z = np.ascontiguousarray(np.swapaxes(zt, 0, 1), dtype=np.float64)  # (C, n, P)
+    inside = inside_t.T
     # Observations: M particles drawn by weight, systematically (evenly spaced quantiles of
     # the cumulative weight, so deterministic), each with probability 1/M -- the paper's
     # p(z_m | a) = 1/M. (The M heaviest were one object's when the weights are equal.)
@@ -247,6 +268,9 @@ def expected_entropy(state: FilterState, current_deg: np.ndarray, candidates_deg
     sq = np.sum(z * z, axis=2)
     d2 = sq[:, obs][:, :, None] + sq[:, None, :] - 2.0 * np.matmul(zo, np.swapaxes(z, 1, 2))
     d2 = np.maximum(d2, 0.0)
+    scale = pmaps.maps.scale_at(rows.T.ravel())
+    if scale is not None:  # the filter's per-cell likelihood scale of each hypothesis
+        d2 = d2 / (scale * scale).reshape(c, 1, n)
     out2 = (filter_config.outside_sigmas * filter_config.sigma) ** 2
     d2 = np.where(inside[:, None, :], np.minimum(d2, out2), out2)  # the filter's robust cap
     loglik = -0.5 * d2 / (config.temperature * filter_config.sigma**2) + lw[None, None, :]  # (C, M, n)

@@ -111,18 +111,27 @@ def build_view_map(keyframe_viewpoints: np.ndarray, keyframe_features: np.ndarra
 class ViewMaps:
     """The stacked view-estimate maps of K objects on one grid.
 
-    features: (K, n_el, n_az, D) float32; learned: (K, n_el, n_az) bool.
+    features: (K, n_el, n_az, D) float32; learned: (K, n_el, n_az) bool; scale: optional
+    (K, n_el, n_az) float32 per-cell likelihood scale (a multiplier of the filter's sigma,
+    see `core.recognition.calibration`; None means 1 everywhere). The arrays must not be
+    changed after construction: flat views and squared norms are cached for fast lookups.
     """
 
     grid: MapGrid
     features: np.ndarray
     learned: np.ndarray
+    scale: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.features.ndim != 4 or self.learned.shape != self.features.shape[:3]:
             raise ValueError("maps need features (K, n_el, n_az, D) and learned (K, n_el, n_az)")
         if self.features.shape[1:3] != (self.grid.n_el, self.grid.n_az):
             raise ValueError("map arrays do not match the grid")
+        if self.scale is not None:
+            self.scale = np.asarray(self.scale, np.float32)
+            if self.scale.shape != self.learned.shape or not np.all(self.scale > 0):
+                raise ValueError("a likelihood scale map must be positive and (K, n_el, n_az)")
+        self._flat: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def n_objects(self) -> int:
@@ -132,11 +141,34 @@ class ViewMaps:
     def dim(self) -> int:
         return int(self.features.shape[3])
 
+    def flat(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cached flat views: features (K n_el n_az, D), learned (K n_el n_az,), and the squared
+        feature norms (K n_el n_az,) float64 (for distances as ||e||^2 - 2 e.z + ||z||^2)."""
+        if self._flat is None:
+            f = np.ascontiguousarray(self.features, dtype=np.float32).reshape(-1, self.dim)
+            sq = np.einsum("ij,ij->i", f.astype(np.float64), f.astype(np.float64))
+            self._flat = (f, np.ascontiguousarray(self.learned).reshape(-1), sq)
+        return self._flat
+
+    def flat_index(self, objects: np.ndarray, viewpoints_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Row of each particle's cell in the flat maps (N,) int64, and whether the cell is on
+        the raster (N,) bool. objects (N,) int; viewpoints_deg (N, 2) degrees, any chart."""
+        i, j, on = self.grid.cell_index(viewpoints_deg)
+        obj = np.asarray(objects, dtype=np.int64)
+        return (obj * self.grid.n_el + i) * self.grid.n_az + j, on
+
     def lookup(self, objects: np.ndarray, viewpoints_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Expected features (N, D) and inside-learned-region flags (N,) for particles.
 
         objects: (N,) int object indices; viewpoints_deg: (N, 2).
         """
-        i, j, on = self.grid.cell_index(viewpoints_deg)
-        obj = np.asarray(objects, dtype=np.int64)
-        return self.features[obj, i, j], on & self.learned[obj, i, j]
+        rows, on = self.flat_index(objects, viewpoints_deg)
+        f, learned, _ = self.flat()
+        # One gather of whole rows (np.take) rather than a 3-index fancy index.
+        return np.take(f, rows, axis=0), on & learned[rows]
+
+    def scale_at(self, rows: np.ndarray) -> np.ndarray | None:
+        """The per-cell likelihood scale at flat rows (N,) float64, or None without a scale map."""
+        if self.scale is None:
+            return None
+        return self.scale.reshape(-1)[rows].astype(np.float64)

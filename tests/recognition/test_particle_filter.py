@@ -180,3 +180,66 @@ def test_viewpoint_change_round_trips() -> None:
     assert np.all(np.abs(d[:, 1]) <= 180)
     back = np.stack([pf.move(rng, a[i:i + 1], d[i], 0.0)[0] for i in range(50)])
     np.testing.assert_allclose(back, b, atol=1e-9)
+
+
+def _random_maps(rng: np.random.Generator, k: int = 4, d: int = 6) -> ViewMaps:
+    feats = rng.uniform(0.0, 1.0, (k, GRID.n_el, GRID.n_az, d)).astype(np.float32)
+    learned = rng.uniform(size=(k, GRID.n_el, GRID.n_az)) > 0.2
+    return ViewMaps(GRID, feats, learned)
+
+
+def test_log_likelihood_equals_the_plain_distance_formula() -> None:
+    rng = np.random.default_rng(7)
+    maps = _random_maps(rng)
+    objects = rng.integers(0, 4, 300)
+    vp = np.stack([rng.uniform(20, 70, 300), rng.uniform(0, 360, 300)], axis=1)
+    z = rng.uniform(0, 1, 6).astype(np.float32)
+    config = pf.FilterConfig(sigma=0.3, outside_sigmas=4.0)
+    ll, inside = pf.log_likelihood(z, objects, vp, maps, config)
+    i, j, on = GRID.cell_index(vp)
+    exp = maps.features[objects, i, j].astype(np.float64)
+    d2 = np.sum((exp - z) ** 2, axis=1)
+    ref_inside = on & maps.learned[objects, i, j]
+    ref = -0.5 * np.where(ref_inside, np.minimum(d2, (4.0 * 0.3) ** 2), (4.0 * 0.3) ** 2) / 0.3**2
+    np.testing.assert_array_equal(inside, ref_inside)
+    np.testing.assert_allclose(ll, ref, rtol=1e-5, atol=1e-5)
+    assert ref_inside.any() and not ref_inside.all() and np.ptp(ll) > 1.0
+    # A per-cell scale s divides the distance (and the cap stays outside_sigmas * sigma).
+    scale = rng.uniform(0.5, 2.0, maps.learned.shape).astype(np.float32)
+    scaled = ViewMaps(GRID, maps.features, maps.learned, scale)
+    ll_s, _ = pf.log_likelihood(z, objects, vp, scaled, config)
+    s = scale[objects, i, j].astype(np.float64)
+    ref_s = -0.5 * np.where(ref_inside, np.minimum(d2 / s**2, (4.0 * 0.3) ** 2), (4.0 * 0.3) ** 2) / 0.3**2
+    np.testing.assert_allclose(ll_s, ref_s, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("case", ["plain", "dead-object", "no-floor", "absent-object"])
+def test_fast_bootstrap_resampling_equals_the_general_one(case: str) -> None:
+    """The filter's grouped bootstrap path draws the same particles as `resample` and gives
+    the same weights and P(object) (up to rounding)."""
+    rng = np.random.default_rng(3)
+    counts = {"plain": [40, 25, 60, 25], "dead-object": [40, 25, 60, 25],
+              "no-floor": [40, 25, 60, 25], "absent-object": [50, 0, 60, 40]}[case]
+    objects = np.repeat(np.arange(4), counts)
+    n = len(objects)
+    vp = np.stack([rng.uniform(10, 80, n), rng.uniform(140, 270, n)], axis=1)
+    lw = rng.normal(0.0, 3.0, n)
+    lw[objects == 2] -= 25.0  # far behind: the mass floor acts on it
+    if case == "dead-object":
+        lw[objects == 1] = -np.inf
+    lw -= logsumexp(lw)
+    floor, mass_floor = (0, None) if case == "no-floor" else (5, 20.0)
+    for seed in range(5):
+        o1, v1, w1 = pf.resample(np.random.default_rng(seed), objects, vp, lw, lw, 4, floor,
+                                 keep_weights=False, log_mass_floor=mass_floor)
+        o2, v2, w2, p2 = pf._bootstrap_grouped(np.random.default_rng(seed), objects, vp, lw, 4,
+                                               floor, mass_floor)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(v1, v2)
+        np.testing.assert_allclose(np.exp(w1), np.exp(w2), rtol=1e-9, atol=1e-300)
+        p1 = pf.probabilities(pf.FilterState(o1, v1, w1), 4)
+        np.testing.assert_allclose(p2, p1, rtol=1e-9, atol=1e-15)
+        with np.errstate(divide="ignore"):  # without a floor object 2 may get no particle
+            gap = np.log(p2.max()) - np.log(p2[2])
+        # Object 2 starts ~25 nats behind: the mass floor pulls it up to 20, without it stays.
+        assert gap == pytest.approx(20.0) if mass_floor is not None else gap > 20.0

@@ -148,3 +148,41 @@ def test_planner_sees_both_objects_after_bootstrap_resampling(criterion: str) ->
                          pf.FilterConfig(sigma=0.2), cfg)
     assert 238.5 <= prop.viewpoint[1] <= 259.5
     assert prop.score > 0.1
+
+
+@pytest.mark.parametrize("between", [True, False])
+def test_variance_scores_equal_the_pairwise_sum(between: bool) -> None:
+    """The O(N) form of the variance criterion equals Eq. (21)-(22) (as corrected) summed
+    over every pair of the planning particles."""
+    rng = np.random.default_rng(4)
+    grid = MapGrid(step_deg=3.0)
+    feats = rng.uniform(0, 1, (3, grid.n_el, grid.n_az, 5)).astype(np.float32)
+    maps = ViewMaps(grid, feats, np.ones((3, grid.n_el, grid.n_az), bool))
+    pmaps = planners.PlanningMaps(maps, n_components=5)
+    objects = np.repeat([0, 1, 2], [30, 50, 20])
+    vp = np.stack([rng.uniform(20, 70, 100), rng.uniform(150, 260, 100)], axis=1)
+    lw = rng.normal(0, 1, 100)
+    state = pf.FilterState(objects, vp, lw - np.log(np.sum(np.exp(lw))))
+    current = np.array([45.0, 200.0])
+    cands = PAPER_REGION.grid(3, 4)
+    cfg = planners.PlannerConfig(between_objects=between, alpha=1.0, beta=0.3)
+    got = planners.variance_scores(state, current, cands, pmaps, cfg)
+    w = np.exp(state.log_weights)
+    moved = planners._moved(state, np.arange(100), current, cands)
+    want = []
+    for c in range(len(cands)):
+        z, _ = pmaps.projected.lookup(objects, moved[c])
+        z = z.astype(np.float64)
+        d2 = np.sum((z[:, None] - z[None]) ** 2, axis=2)
+        same = objects[:, None] == objects[None]
+        ww = w[:, None] * w[None]
+        s_same = np.sum(ww * d2 * same)
+        if between:
+            wk = np.bincount(objects, w, 3)
+            m = np.stack([np.sum(w[objects == k, None] * z[objects == k], axis=0) / wk[k] for k in range(3)])
+            dm = np.sum((m[:, None] - m[None]) ** 2, axis=2)
+            want.append(np.sum(wk[:, None] * wk[None] * dm) + 0.3 * s_same)
+        else:
+            want.append(np.sum(ww * d2 * ~same) + 0.3 * s_same)
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    assert np.ptp(want) > 1e-3
