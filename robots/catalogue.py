@@ -98,14 +98,18 @@ def spec(name: str) -> ObjectSpec:
     raise ValueError(f"unknown object {name!r}; known: {', '.join(s.name for s in CATALOGUE)}")
 
 
-def texture(obj: ObjectSpec, size: int = 512) -> np.ndarray:
-    """(size, size, 3) uint8 RGB texture of the object, deterministic in its name.
+def texture(obj: ObjectSpec, size: int = 512, link: int = 0) -> np.ndarray:
+    """(size, size, 3) uint8 RGB texture of the object, deterministic in its name (and, for
+    the links of a train or chain, in the link's index: link 0 is the object's own).
 
     Lightness and saturation follow smoothed random noise at three scales (no two places
     alike, like print on packaging), with shapes and letters on top for corners; the hue
     stays in the object's family. Repeated identical elements would make SIFT descriptors
-    ambiguous, so every element differs in size, shade and angle."""
-    rng = np.random.default_rng(zlib.crc32(obj.name.encode()))
+    ambiguous, so every element differs in size, shade and angle. For the same reason every
+    link of a train or chain has its own print: with one texture on all, a part's key points
+    match the next wagon's just as well, and its fit jumps by one wagon's length."""
+    key = obj.name if link == 0 else f"{obj.name}#{link}"
+    rng = np.random.default_rng(zlib.crc32(key.encode()))
 
     def noise(cells: int) -> np.ndarray:
         g = rng.standard_normal((cells, cells)).astype(np.float32)
@@ -234,13 +238,17 @@ def link_size(obj: ObjectSpec) -> tuple[float, ...]:
     return obj.size
 
 
-def write_assets(obj: ObjectSpec, folder: Path) -> tuple[Path, Path]:
-    """Write the object's visual mesh (OBJ, one link) and texture (PNG) into `folder`.
+def write_assets(obj: ObjectSpec, folder: Path) -> tuple[Path, list[Path]]:
+    """Write the object's visual mesh (OBJ, one link) and its textures (PNG, one per link)
+    into `folder`.
 
-    Returns (mesh path, texture path). The mesh is centred on the link's origin.
+    Returns (mesh path, texture paths). The mesh is centred on the link's origin.
     """
     folder.mkdir(parents=True, exist_ok=True)
-    mesh_path, tex_path = folder / f"{obj.name}.obj", folder / f"{obj.name}.png"
+    mesh_path = folder / f"{obj.name}.obj"
+    n_links = obj.links if obj.kind in ("train", "chain") else 1
+    tex_paths = [folder / (f"{obj.name}.png" if k == 0 else f"{obj.name}_{k}.png")
+                 for k in range(n_links)]
     if obj.kind in ("box", "train", "chain"):
         mesh = _box_mesh(*obj.size[:3])
     elif obj.kind == "cylinder":
@@ -248,5 +256,6 @@ def write_assets(obj: ObjectSpec, folder: Path) -> tuple[Path, Path]:
     else:
         mesh = _sphere_mesh(obj.size[0])
     _write_obj(mesh_path, *mesh)
-    cv2.imwrite(str(tex_path), cv2.cvtColor(texture(obj), cv2.COLOR_RGB2BGR))
-    return mesh_path, tex_path
+    for k, tex_path in enumerate(tex_paths):
+        cv2.imwrite(str(tex_path), cv2.cvtColor(texture(obj, link=k), cv2.COLOR_RGB2BGR))
+    return mesh_path, tex_paths

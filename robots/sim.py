@@ -119,8 +119,8 @@ class PybulletRobot:
         self._tmp = tempfile.TemporaryDirectory(prefix="nudge-sim-")
         self._assets = Path(self._tmp.name)
         self._cid = pb.connect(pb.DIRECT)
-        self._textures: dict[str, int] = {}
-        self._meshes: dict[str, tuple[Path, Path]] = {}
+        self._textures: dict[str, list[int]] = {}
+        self._meshes: dict[str, tuple[Path, list[Path]]] = {}
         self._time = 0.0
         self.scene = scene if isinstance(scene, SceneSpec) else generate_scene(scene, seed)
         self._next_operator_move = 0
@@ -164,13 +164,14 @@ class PybulletRobot:
         self._link_index = {(b, lk): i for i, (_, b, lk) in enumerate(self._links)}
         self._settle(0.5)
 
-    def _texture(self, obj: ObjectSpec) -> int:
+    def _texture(self, obj: ObjectSpec, link: int = -1) -> int:
+        """The texture of one link of the object (-1 the base; every link has its own)."""
         if obj.name not in self._meshes:
             self._meshes[obj.name] = write_assets(obj, self._assets)
         if obj.name not in self._textures:
-            self._textures[obj.name] = pb.loadTexture(str(self._meshes[obj.name][1]),
-                                                      physicsClientId=self._cid)
-        return self._textures[obj.name]
+            self._textures[obj.name] = [pb.loadTexture(str(p), physicsClientId=self._cid)
+                                        for p in self._meshes[obj.name][1]]
+        return self._textures[obj.name][link + 1]
 
     def _shapes(self, obj: ObjectSpec) -> tuple[int, int]:
         c = self._cid
@@ -232,7 +233,7 @@ class PybulletRobot:
             body = pb.createMultiBody(obj.mass, col, vis, [p.x, p.y, z], quat, physicsClientId=c)
             links = range(-1, 0)
         for lk in links:
-            pb.changeVisualShape(body, lk, textureUniqueId=self._texture(obj),
+            pb.changeVisualShape(body, lk, textureUniqueId=self._texture(obj, lk),
                                  rgbaColor=[1, 1, 1, 1], physicsClientId=c)
             pb.changeDynamics(body, lk, lateralFriction=obj.friction, rollingFriction=0.002,
                               spinningFriction=0.002, physicsClientId=c)
