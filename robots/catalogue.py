@@ -40,6 +40,9 @@ class ObjectSpec:
         hue: dominant hue of the texture, 0..1.
         links: number of links (train/chain).
         friction: lateral friction coefficient.
+        rolling_friction: rolling and spinning friction (bullet's coefficients). A melon is
+            no perfect ball: with the default a 6 cm push sent it rolling 20 cm on, across the
+            cluster; at 0.01 it rolls on about 5 cm after the rod stops.
     """
 
     name: str
@@ -49,6 +52,7 @@ class ObjectSpec:
     hue: float
     links: int = 1
     friction: float = 0.6
+    rolling_friction: float = 0.002
 
     @property
     def footprint(self) -> tuple[float, float]:
@@ -78,7 +82,7 @@ CATALOGUE: tuple[ObjectSpec, ...] = (
     ObjectSpec("book", "box", (0.20, 0.14, 0.045), 0.45, 0.16),
     ObjectSpec("shoe_box", "box", (0.22, 0.12, 0.09), 0.40, 0.24),
     ObjectSpec("mug", "cylinder", (0.045, 0.10), 0.30, 0.32),
-    ObjectSpec("melon", "sphere", (0.06,), 0.40, 0.40),
+    ObjectSpec("melon", "sphere", (0.06,), 0.40, 0.40, rolling_friction=0.01),
     ObjectSpec("soup_can", "cylinder", (0.037, 0.115), 0.35, 0.48),
     ObjectSpec("toy_block", "box", (0.10, 0.10, 0.105), 0.25, 0.56),
     ObjectSpec("tissue_box", "box", (0.24, 0.12, 0.075), 0.20, 0.63),

@@ -235,8 +235,9 @@ class PybulletRobot:
         for lk in links:
             pb.changeVisualShape(body, lk, textureUniqueId=self._texture(obj, lk),
                                  rgbaColor=[1, 1, 1, 1], physicsClientId=c)
-            pb.changeDynamics(body, lk, lateralFriction=obj.friction, rollingFriction=0.002,
-                              spinningFriction=0.002, physicsClientId=c)
+            pb.changeDynamics(body, lk, lateralFriction=obj.friction,
+                              rollingFriction=obj.rolling_friction,
+                              spinningFriction=obj.rolling_friction, physicsClientId=c)
         return body
 
     # ---- the protocol ---------------------------------------------------------------------
