@@ -146,6 +146,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     runs: list[int] = []
     purity: list[float] = []
     drift_share: list[float] = []
+    drift_found: list[float] = []
+    lost_end: list[float] = []
     n_parts: list[int] = []
     bar = tqdm(total=args.scenes * args.pushes, desc="pipeline", file=sys.stderr)
     for s in range(args.scenes):
@@ -194,8 +196,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             n = ep.tracker.n_parts
             n_parts.append(n)
             purity += list(np.asarray(ep._truth["purity"])[~np.isnan(ep._truth["purity"])])
-            d = report["drift"][~np.isnan(report["drift"])]
+            ok = ~np.isnan(report["drift"])
+            d = report["drift"][ok]
             drift_share.append(float(np.mean(d > 0.03)) if len(d) else float("nan"))
+            # Parts found in the final observation (by a fit, or carried with their surface's
+            # fit): where the tracker says they are. The others are lost; their centre is
+            # where they were last seen, so their drift is the object's motion since.
+            found = (ep.tracker.last_seen == ep.tracker.n_steps)[ok]
+            lost_end.append(float(np.mean(~found)) if len(d) else float("nan"))
+            d_found = d[found]
+            drift_found.append(float(np.mean(d_found > 0.03)) if len(d_found)
+                               else float("nan"))
             if not actions:
                 continue
             gt = ep.ground_truth()
@@ -248,6 +259,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "lost_rate": round(counts["lost"] / max(1, counts["tracked"]), 4),
         "purity_ge_90": round(float(np.mean(np.asarray(purity) >= 0.9)), 4) if purity else None,
         "drift_gt_3cm_final": round(float(np.nanmean(drift_share)), 4) if drift_share else None,
+        "drift_gt_3cm_final_found": (round(float(np.nanmean(drift_found)), 4) if drift_found
+                                     else None),
+        "lost_at_end": round(float(np.nanmean(lost_end)), 4) if lost_end else None,
         "parts_mean": round(float(np.mean(n_parts)), 1) if n_parts else 0,
         "refused_pushes": counts["refused"],
         "loss_runs_1_2_3_4_5plus": [int(x) for x in hist[:4]] + [int(hist[4:].sum())],

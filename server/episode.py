@@ -102,7 +102,8 @@ class RobotEpisode:
         return {"n_parts": self.tracker.n_parts, "positions": self.tracker.positions.tolist()}
 
     def parts(self) -> dict[str, Any]:
-        """centres (N, 3) m, normals (N, 3), reachable (N,) bool, clouds: N arrays (M_i, 3)
+        """centres (N, 3) m, normals (N, 3), reachable (N,) bool (found in the latest
+        observation and pushable within the workspace), clouds: N arrays (M_i, 3)
         float32 (at most 300 points each, for display), cameras: the (4, 4) T_robot_camera
         of the last observation's views."""
         t = self.tracker
@@ -199,6 +200,14 @@ class RobotEpisode:
     def _plan(self, part: int, direction: list[float] | None, strict: bool = False,
               obstacles: Any = None) -> PushPlan | None:
         t = self.tracker
+        if t.last_seen[part] != t.n_steps:
+            # Not found in the latest observation: its centre is where it was last seen, and
+            # the rod would push whatever is there now (or nothing), recorded as a push of
+            # this part. The paper pushes parts it observes.
+            if strict:
+                raise ValueError(f"part {part} was not found in the latest observation; "
+                                 "where it is now is not known")
+            return None
         cloud = t.last.cloud.points if t.last is not None else np.zeros((0, 3))
         try:
             plan = plan_push(cloud, t.centres[part], t.normals[part],

@@ -62,6 +62,27 @@ def test_bad_pushes_change_nothing(episode: SimEpisode) -> None:
     assert after["robot"] == state["robot"] and after["tracker"] == state["tracker"]
 
 
+def test_a_part_not_found_now_is_not_pushed(episode: SimEpisode) -> None:
+    # A part the latest observation did not find sits where it was last seen; the rod would
+    # push whatever is there now. It is not offered, and a push of it is refused.
+    t = episode.tracker
+    reach = np.flatnonzero(episode.parts()["reachable"])
+    k = int(reach[0])
+    seen = t.last_seen[k]
+    state = episode.save_scene()
+    try:
+        t.last_seen[k] = t.n_steps - 1
+        assert not episode.parts()["reachable"][k]
+        with pytest.raises(ValueError, match="not found in the latest observation"):
+            episode.push(k)
+        t.last_seen[k] = seen
+        after = episode.save_scene()
+        assert after["robot"] == state["robot"] and after["tracker"] == state["tracker"]
+        assert episode.parts()["reachable"][k]
+    finally:
+        t.last_seen[k] = seen
+
+
 def test_save_restore_gives_the_same_next_push(episode: SimEpisode) -> None:
     state = episode.save_scene()
     reach = np.flatnonzero(episode.parts()["reachable"])
