@@ -36,12 +36,19 @@ from tqdm import tqdm
 
 from core.recognition import particle_filter as pf
 from core.recognition.background import remove_background
+from core.recognition.calibration import heldout_distances, scale_map, with_scale
 from core.recognition.exploration import ExplorationConfig
 from core.recognition.features import view_features
 from core.recognition.planners import PlannerConfig, PlanningMaps, _scores
 from core.recognition.recogniser import Recogniser, RecognitionConfig
 from core.recognition.view_map import ViewMaps
-from robots.inhand import InHandConfig, InHandRobot, learned_library, viewpoint_errors
+from robots.inhand import (
+    InHandConfig,
+    InHandRobot,
+    learned_calibration,
+    learned_library,
+    viewpoint_errors,
+)
 from robots.recognition_objects import object_set
 
 METHODS = {
@@ -75,6 +82,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="likelihood scale: this times the quantile below")
     parser.add_argument("--sigma-quantile", type=float, default=0.5,
                         help="likelihood scale: this quantile of held-out view-to-map distances")
+    parser.add_argument("--calibration", choices=["none", "object", "cell"], default="cell",
+                        help="per-region likelihood scale from held-out views: none, per object, "
+                             "or per object and view-sphere cell")
+    parser.add_argument("--calibration-views", type=int, default=120,
+                        help="held-out views per object rendered for the calibration (cached)")
+    parser.add_argument("--calibration-neighbours", type=int, default=12,
+                        help="held-out views averaged per map cell for the per-cell scale")
+    parser.add_argument("--calibration-floor", type=float, default=1.0,
+                        help="the per-region scale never goes below this")
+    parser.add_argument("--calibration-cap", type=float, default=4.0,
+                        help="the per-region scale never goes above this")
+    parser.add_argument("--sigma-source", choices=["heldout", "calibration"], default="heldout",
+                        help="the held-out views the likelihood scale's quantile is taken of: those "
+                             "kept while teaching, or the rendered calibration views")
     parser.add_argument("--planner-temperature", type=float, default=1.0,
                         help="the expected-entropy planner divides the filter's log-likelihood by this")
     parser.add_argument("--timing-reps", type=int, default=200,
@@ -95,6 +116,8 @@ def _check(args: argparse.Namespace) -> list[str]:
         raise ValueError("--grasp-jitter must be non-negative")
     if args.sigma_scale <= 0 or not 0 <= args.sigma_quantile <= 1 or args.outside_sigmas <= 0:
         raise ValueError("need --sigma-scale > 0, --sigma-quantile in [0, 1], --outside-sigmas > 0")
+    if args.calibration_views < 1 or args.calibration_neighbours < 1 or not 0 < args.calibration_floor <= args.calibration_cap:
+        raise ValueError("need --calibration-views >= 1 and 0 < --calibration-floor <= --calibration-cap")
     return methods
 
 
@@ -132,6 +155,7 @@ def _trial(robot: InHandRobot, rec: Recogniser, truth: int, start: np.ndarray,
     return {
         "correct": (p.argmax(axis=1) == truth).astype(int).tolist(),
         "p_true": p[:, truth].tolist(),
+        "p_max": p.max(axis=1).tolist(),
         "entropy": ent,
         "iterations_used": used,
         "viewpoints": [it.viewpoint.tolist() for it in rec.history],
@@ -143,6 +167,37 @@ def _curve(rows: list[list[float]]) -> dict[str, list[float]]:
     a = np.asarray(rows, float)
     se = a.std(axis=0, ddof=1) / np.sqrt(len(a)) if len(a) > 1 else np.zeros(a.shape[1])
     return {"mean": a.mean(axis=0).round(4).tolist(), "se": se.round(4).tolist()}
+
+
+def _calibration(method: str, rows: list[dict[str, Any]], iterations: int) -> dict[str, Any]:
+    """How far the filter's confidence can be trusted: the share of runs that stopped at
+    H < 0.1 and how many of those were right; at iterations 3, 5, 10, 15 the mean P(true
+    object), the mean confidence (P of the most probable object) and the accuracy (a
+    calibrated filter has mean confidence = accuracy); and at the last iteration a
+    reliability table (runs binned by confidence)."""
+    out: dict[str, Any] = {}
+    stopped = [r for r in rows if r["entropy"][r["iterations_used"]] < 0.1]
+    out[f"{method}/stopped_share"] = round(len(stopped) / len(rows), 4)
+    out[f"{method}/stopped_right"] = (round(float(np.mean([r["correct"][-1] for r in stopped])), 4)
+                                      if stopped else None)
+    for t in (3, 5, 10, 15):
+        if t <= iterations:
+            out[f"{method}/mean_p_true_at_{t}"] = round(float(np.mean([r["p_true"][t] for r in rows])), 4)
+            out[f"{method}/mean_confidence_at_{t}"] = round(float(np.mean([r["p_max"][t] for r in rows])), 4)
+    conf = np.array([r["p_max"][-1] for r in rows])
+    right = np.array([r["correct"][-1] for r in rows])
+    table = []
+    for lo, hi in ((0.0, 0.5), (0.5, 0.8), (0.8, 0.95), (0.95, 0.99), (0.99, 1.0001)):
+        sel = (conf >= lo) & (conf < hi)
+        if sel.any():
+            table.append({"confidence": [lo, min(hi, 1.0)], "runs": int(sel.sum()),
+                          "mean_confidence": round(float(conf[sel].mean()), 4),
+                          "accuracy": round(float(right[sel].mean()), 4)})
+    out[f"{method}/reliability_final"] = table
+    # Expected calibration error over those bins (|confidence - accuracy|, run-weighted).
+    out[f"{method}/calibration_error_final"] = round(float(sum(
+        b["runs"] * abs(b["mean_confidence"] - b["accuracy"]) for b in table) / len(rows)), 4)
+    return out
 
 
 def _timings(maps: ViewMaps, pmaps: PlanningMaps, fcfg: pf.FilterConfig, rng: np.random.Generator,
@@ -279,8 +334,26 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
     bar.close()
     teach_s = time.perf_counter() - t_teach
     maps = lib.maps()
-    pmaps = PlanningMaps(maps)
     sigma = lib.calibrated_sigma(args.sigma_quantile, args.sigma_scale)
+    calibration: dict[str, Any] = {}
+    if args.calibration != "none" or args.sigma_source == "calibration":
+        t_cal = time.perf_counter()
+        views = learned_calibration(lib.folder, specs, args.calibration_views, args.grasp_jitter,
+                                    args.seed, robot_cfg)
+        d_cal = np.concatenate(heldout_distances(maps, views))
+        if args.sigma_source == "calibration":
+            sigma = args.sigma_scale * float(np.quantile(d_cal, args.sigma_quantile))
+        if args.calibration != "none":
+            scale = scale_map(maps, views, k_nearest=args.calibration_neighbours, floor=args.calibration_floor, cap=args.calibration_cap,
+                              per_object=args.calibration == "object")
+            maps = with_scale(maps, scale)
+            inside = maps.learned & (scale > 0)
+            calibration = {"scale_median": round(float(np.median(scale[inside])), 3),
+                           "scale_p90": round(float(np.quantile(scale[inside], 0.9)), 3),
+                           "scale_max": round(float(scale.max()), 3)}
+        calibration.update({"views": int(d_cal.size), "distance_median": round(float(np.median(d_cal)), 4),
+                            "seconds": round(time.perf_counter() - t_cal, 1)})
+    pmaps = PlanningMaps(maps)
     knn = lib.knn()
 
     root = np.random.SeedSequence(args.seed)
@@ -344,6 +417,7 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
             if t <= args.iterations:
                 figures[f"{m}/accuracy_at_{t}"] = float(acc[t])
         figures[f"{m}/mean_iterations"] = float(np.mean([r["iterations_used"] for r in rows]))
+        figures.update(_calibration(m, rows, args.iterations))
         per_object[m] = {n: float(np.mean([r["correct"][at10] for r in rows if r["object"] == n])) for n in names}
         for n in names:
             figures[f"{m}/accuracy_at_{at10}/{n}"] = per_object[m][n]
@@ -363,6 +437,9 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
     figures["viewpoint_error_p90_deg"] = round(float(np.quantile(vp_err, 0.9)), 3)
     figures["keyframes_per_object"] = {n: int(len(o.keyframe_viewpoints)) for n, o in lib.objects.items()}
     figures["likelihood_sigma"] = round(sigma, 4)
+    figures["heldout_distance_median"] = round(float(np.median(lib.heldout_distances())), 4)
+    if calibration:
+        figures["calibration"] = calibration
     figures["teach_seconds"] = round(teach_s, 1)
 
     planned_vps: dict[str, list[list[float]]] = {}
@@ -382,7 +459,10 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
               "methods": methods, "particles": args.particles, "grasp_jitter_deg": args.grasp_jitter,
               "max_frames": args.max_frames, "seed": args.seed, "stop_entropy": 0.1,
               "sigma_quantile": args.sigma_quantile, "sigma_scale": args.sigma_scale,
-              "outside_sigmas": args.outside_sigmas,
+              "outside_sigmas": args.outside_sigmas, "calibration": args.calibration,
+              "calibration_views": args.calibration_views,
+              "calibration_neighbours": args.calibration_neighbours, "calibration_floor": args.calibration_floor,
+              "calibration_cap": args.calibration_cap, "sigma_source": args.sigma_source,
               "planner": {"grid": [9, 14], "n_heaviest": 300, "alpha": 1.0, "beta": 0.1,
                           "max_levels": {"variance": 3, "entropy": 2}, "entropy_observations": 50},
               "renderer": "pybullet TinyRenderer", "image": [robot_cfg.width, robot_cfg.height],

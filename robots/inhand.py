@@ -34,8 +34,9 @@ import pybullet as pb
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from core.recognition.background import remove_background
 from core.recognition.exploration import ExplorationConfig, explore
-from core.recognition.features import FeatureConfig
+from core.recognition.features import FeatureConfig, view_features
 from core.recognition.library import Library
 from core.recognition.view_map import MapGrid
 from core.recognition.view_sphere import PAPER_REGION, ViewRegion, angle_between, from_unit, to_unit
@@ -373,3 +374,52 @@ def learned_library(set_name: str, specs: list[ObjectSpec], cache_dir: str | Pat
         shutil.rmtree(folder)
     tmp.rename(folder)
     return Library.load(folder)
+
+
+def calibration_views(robot: InHandRobot, specs: list[ObjectSpec], n_per_object: int,
+                      rng: np.random.Generator, grasp_jitter_deg: float = 10.0
+                      ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Fresh held-out views taken as recognition will take them, for calibrating the
+    likelihood: per object, n views at viewpoints uniform on the region with the object
+    turned in the hand by a random grasp in [-jitter, jitter] degrees. Each view is
+    annotated with its true viewpoint on the object's own view sphere (the hand-frame view
+    turned back by the grasp), so it may fall up to `jitter` outside the taught region, as
+    in use. Returns per object (viewpoints (n, 2) degrees, features (n, D) float32)."""
+    out = []
+    for spec in specs:
+        vps, feats = [], []
+        targets = robot.config.region.sample_uniform(rng, n_per_object)
+        grasps = rng.uniform(-grasp_jitter_deg, grasp_jitter_deg, n_per_object)
+        for target, g in zip(targets, grasps, strict=True):
+            robot.hold(spec, float(g))
+            img, _ = robot.look(target)
+            feats.append(view_features(*remove_background(img, rng)))
+            vps.append(robot.object_viewpoint())
+        out.append((np.asarray(vps, float).reshape(-1, 2), np.asarray(feats, np.float32)))
+    return out
+
+
+def learned_calibration(library_folder: str | Path, specs: list[ObjectSpec], n_per_object: int,
+                        grasp_jitter_deg: float, seed: int = 0,
+                        robot_config: InHandConfig | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`calibration_views` of a set, cached beside its library folder (`<folder>.calibration-
+    <n>-<jitter>-<seed>.npz`) so that they are rendered once."""
+    folder = Path(library_folder)
+    path = folder.with_name(f"{folder.name}.calibration-{n_per_object}-{grasp_jitter_deg:g}-{seed}.npz")
+    if path.exists():
+        with np.load(path) as z:
+            if [str(s) for s in z["names"]] == [s.name for s in specs]:
+                return [(z[f"vp{i}"], z[f"f{i}"]) for i in range(len(specs))]
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7919]))
+    robot = InHandRobot(robot_config or InHandConfig(), np.random.default_rng(rng.integers(2**63)))
+    try:
+        views = calibration_views(robot, specs, n_per_object, rng, grasp_jitter_deg)
+    finally:
+        robot.close()
+    arrays = {f"vp{i}": v for i, (v, _) in enumerate(views)}
+    arrays.update({f"f{i}": f for i, (_, f) in enumerate(views)})
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, names=np.array([s.name for s in specs]), **arrays)
+    tmp.replace(path)
+    return views

@@ -218,8 +218,9 @@ def variance_scores(state: FilterState, current_deg: np.ndarray, candidates_deg:
     idx, lw = planning_particles(state, config.n_heaviest)
     obj = state.objects[idx]
     w = np.exp(lw)
-    z, _, _ = _expected_views(state, idx, current_deg, candidates_deg, pmaps)  # (n, C, P)
+    z, _, rows = _expected_views(state, idx, current_deg, candidates_deg, pmaps)  # (n, C, P)
     n, c, p = z.shape
+    scale = pmaps.maps.scale_at(rows.ravel())
     k = pmaps.maps.n_objects
     wo = np.zeros((k, n))
     wo[obj, np.arange(n)] = w  # object-membership times weight
@@ -232,7 +233,7 @@ def variance_scores(state: FilterState, current_deg: np.ndarray, candidates_deg:
     if not config.between_objects:
         s_tot = s_k.sum(axis=0)  # (C, P)
         s_all = 2.0 * wk.sum() * q_k.sum(axis=0) - 2.0 * np.einsum("cp,cp->c", s_tot, s_tot)
-        return config.alpha * (s_all - s_same) + config.beta * s_same
+        return _per_noise(config.alpha * (s_all - s_same) + config.beta * s_same, w, scale, n, c)
     # Between objects: the weighted spread of the objects' mean expected features m_k,
     # sum_kl W_k W_l ||m_k - m_l||^2 = 2 (sum W)(sum W ||m||^2) - 2 ||sum W m||^2, and
     # W_k ||m_k||^2 = ||S_k||^2 / W_k, sum W m = sum S.
@@ -240,7 +241,19 @@ def variance_scores(state: FilterState, current_deg: np.ndarray, candidates_deg:
     wmsq = np.einsum("kcp,kcp->c", s_k[has], s_k[has] / wk[has, None, None])
     s_tot = s_k.sum(axis=0)
     between = 2.0 * wk.sum() * wmsq - 2.0 * np.einsum("cp,cp->c", s_tot, s_tot)
-    return config.alpha * between + config.beta * s_same
+    return _per_noise(config.alpha * between + config.beta * s_same, w, scale, n, c)
+
+
+def _per_noise(d: np.ndarray, w: np.ndarray, scale: np.ndarray | None, n: int, c: int) -> np.ndarray:
+    """With a per-cell likelihood scale s, the spread D of a candidate counts in units of the
+    particles' mean squared scale there, sum_i w_i s_i^2 / sum_i w_i: where the maps of the
+    hypotheses are unreliable (a box seen from above, views just outside the taught region)
+    the filter trusts a view less, and a large spread there tells less. A mark that only one
+    object's map renders poorly hardly changes the mean. (Not in the paper.)"""
+    if scale is None:
+        return d
+    s2 = (scale * scale).reshape(n, c)
+    return d / ((w @ s2) / w.sum())
 
 
 def expected_entropy(state: FilterState, current_deg: np.ndarray, candidates_deg: np.ndarray,

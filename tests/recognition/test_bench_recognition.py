@@ -12,6 +12,7 @@ def test_bench_recognition_smoke(tmp_path, capsys) -> None:
     out = tmp_path / "out"
     code = main(["bench", "recognition", "--objects", "cups", "--trials", "1", "--iterations", "2",
                  "--methods", "planned,random", "--max-frames", "12", "--seed", "1", "--timing-reps", "10",
+                 "--calibration", "cell", "--calibration-views", "3",
                  "--out", str(out), "--cache", str(tmp_path / "cache")])
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
@@ -25,6 +26,11 @@ def test_bench_recognition_smoke(tmp_path, capsys) -> None:
     f = summary["figures"]
     assert 0.0 <= f["knn/single_view_accuracy"] <= 1.0
     assert f["filter_step_ms_12x75"] > 0 and f["planning_pass_ms_variance"] > 0
+    assert f["filter_step_reps"] == 10 and f["planning_pass_reps_variance"] == 1
+    assert f["calibration"]["views"] == 18 and f["calibration"]["scale_median"] >= 1.0
+    for m in ("planned", "random"):
+        assert 0.0 <= f[f"{m}/stopped_share"] <= 1.0 and 0.0 <= f[f"{m}/calibration_error_final"] <= 1.0
+        assert sum(b["runs"] for b in f[f"{m}/reliability_final"]) == 6
     assert set(f["keyframes_per_object"]) == {"cup-plain", "cup-red-side", "cup-blue-low",
                                                "cup-yellow-rim", "cup-green-bottom", "cup-magenta-inner"}
     assert summary["provenance"]["seed"] == 1

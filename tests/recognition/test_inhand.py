@@ -10,7 +10,7 @@ import pytest
 
 from core.recognition.background import remove_background
 from core.recognition.exploration import ExplorationConfig
-from core.recognition.features import view_features
+from core.recognition.features import FeatureConfig, view_features
 from core.recognition.view_sphere import angle_between
 from robots.inhand import InHandConfig, InHandRobot, forward, learned_library, viewpoint_errors
 from robots.recognition_objects import BOX_COLOURS, GREY, PALETTE, boxes, cups, object_set
@@ -114,3 +114,26 @@ def test_cups_are_ambiguous_from_one_view(tmp_path) -> None:
         r.close()
     acc = float(np.mean(hits))
     assert 1 / 6 < acc <= 0.5
+
+
+def test_calibration_views_are_on_the_objects_sphere_and_cached(robot: InHandRobot, tmp_path) -> None:
+    from robots.inhand import calibration_views, learned_calibration
+
+    specs = object_set("cups")[:2]
+    views = calibration_views(robot, specs, 3, np.random.default_rng(4), grasp_jitter_deg=10.0)
+    assert len(views) == 2
+    for vp, f in views:
+        assert vp.shape == (3, 2) and f.shape == (3, FeatureConfig().size)
+    # The last view: the object-frame viewpoint is the hand-frame one turned back by the grasp.
+    el, az = robot.viewpoint()
+    assert 0.0 < abs(robot.grasp_yaw_deg) <= 10.0
+    np.testing.assert_allclose(views[1][0][-1], [el, (az - robot.grasp_yaw_deg) % 360.0])
+    folder = tmp_path / "cups-lib"
+    first = learned_calibration(folder, specs, 2, 10.0, seed=1)
+    cached = next(tmp_path.glob("cups-lib.calibration-2-10-1.npz"))
+    stamp = cached.stat().st_mtime_ns
+    again = learned_calibration(folder, specs, 2, 10.0, seed=1)
+    assert cached.stat().st_mtime_ns == stamp
+    for (v1, f1), (v2, f2) in zip(first, again, strict=True):
+        np.testing.assert_array_equal(v1, v2)
+        np.testing.assert_array_equal(f1, f2)
