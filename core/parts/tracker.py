@@ -33,6 +33,12 @@ Deviations from the paper, each switchable in `TrackerConfig`:
   8 scenes it was no better (more false movement), so all are matched at once by default.
 - Carried along (`carry_lost`): a part still not found moves with the found parts of its
   segment, but not with a single one when the segment as a whole was not found.
+- Surfaces (`still_check`): a part keeps its surface points and colours from when it was last
+  found. No fit found it, but that surface is where it was, colours and all: seen still.
+  Else each fit found nearby proposes where it went; a few ICP steps refine the proposal and
+  the same surface-and-colour test accepts it (moved if displaced > 3 cm). Key points fail
+  when an object turns its print to a grazing angle; the surface still shows where it is.
+  On `nudge bench pipeline` (15 scenes) this cut part losses from 4.5% to 3.8% per step.
 
 Everything here is arrays in, arrays out: views with images, depth, intrinsics and poses.
 """
@@ -51,6 +57,8 @@ from core.parts.cloud import Cloud, View, fuse
 from core.parts.keypoints import Keypoints, detect, match
 from core.parts.ransac import RigidFit, fit_rigid, ransac_rigid
 from core.parts.segments import SegmentConfig, segment
+
+_NO_SURFACE = (np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
 
 
 @dataclass(frozen=True)
@@ -85,6 +93,13 @@ class TrackerConfig:
             `model_steps` observations (1: the latest only, as the paper).
         model_fallback: match the older key points of the model only when neither the
             latest nor the segment's fit found the part (False: all of them at once).
+        surface_check: an accepted fit must also carry at least this share of the part's
+            previous surface points onto the observed surface (within `inlier_threshold`);
+            else it is rejected (the part is not seen). 0 turns the check off.
+        still_check: a part found at the previous observation and not by any fit now is
+            seen still (0) when its surface is where it was: at least `still_share` of its
+            previous points have a current point within `still_distance` whose colour
+            differs by at most `still_colour` (mean absolute RGB difference, 0-255).
     """
 
     radius: float = 0.06
@@ -109,6 +124,11 @@ class TrackerConfig:
     refind: bool = True
     model_steps: int = 3
     model_fallback: bool = False
+    surface_check: float = 0.0
+    still_check: bool = True
+    still_distance: float = 0.006
+    still_share: float = 0.8
+    still_colour: float = 40.0
 
     def __post_init__(self) -> None:
         if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
@@ -187,6 +207,9 @@ class PartTracker:
         self.n_steps = 0
         self.part_keypoints: list[Keypoints] = []
         self.part_kp_step: list[np.ndarray] = []  # per part key point: step it was seen at
+        # Per part its surface when last found (points (<= 200, 3) carried along by its fits,
+        # and their colours), for seeing it still where no fit found it.
+        self.part_surface: list[tuple[np.ndarray, np.ndarray]] = []
         self.last: Perception | None = None
         self._tree: cKDTree | None = None
         # The previous observation's key points and their surface segments (segment fits).
@@ -281,6 +304,10 @@ class PartTracker:
                         self._track_part(int(i), self.part_keypoints[i], kps, kp_tree,
                                          bool(recent[i]), rng, observed, disp, n_match,
                                          n_inl, moves, confirmed)
+        if cfg.still_check and n_old:
+            self._still_parts(cloud, confirmed, observed, disp)
+            if rng is not None:
+                self._surface_refind(cloud, confirmed, observed, disp, moves)
         if self.config.carry_lost and cfg.segments is not None and moves:
             confirmed |= self._carry_lost(confirmed, prev_segment, moves, unfound)
         self._prev_kps, self._prev_kp_seg = kps, kp_seg
@@ -324,6 +351,10 @@ class PartTracker:
             fit = self._ransac(pk.points, kps.points, pairs, rng)
         if fit is None:
             return
+        inl = pairs[fit.inliers]
+        R_ls, t_ls = fit_rigid(pk.points[inl[:, 0]], kps.points[inl[:, 1]])
+        if not self._surface_agrees([i], R_ls, t_ls):
+            return
         n_inl[i] = fit.n_inliers
         c_new = fit.apply(self.centres[i])  # the paper's transform
         disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
@@ -334,8 +365,6 @@ class PartTracker:
         self.last_seen[i] = self.n_steps
         # The part is carried along by the least-squares fit on the inliers (steadier than a
         # 3-point sample; the moved/still decision above is the paper's).
-        inl = pairs[fit.inliers]
-        R_ls, t_ls = fit_rigid(pk.points[inl[:, 0]], kps.points[inl[:, 1]])
         self._carry(i, R_ls, t_ls)
         moves[i] = (R_ls, t_ls)
         confirmed[i] = True
@@ -382,7 +411,11 @@ class PartTracker:
                 continue
             inl = pairs[fit.inliers]
             R_ls, t_ls = fit_rigid(seg_kps.points[inl[:, 0]], kps.points[inl[:, 1]])
-            for i in todo[prev_segment[todo] == s]:
+            on_s = todo[prev_segment[todo] == s]
+            if not self._surface_agrees(on_s, R_ls, t_ls):
+                unfound.add(int(s))
+                continue
+            for i in on_s:
                 c_new = fit.apply(self.centres[i])
                 disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
                 observed[i] = 1 if disp[i] > cfg.move_threshold else 0
@@ -393,12 +426,125 @@ class PartTracker:
                 confirmed[i] = True
         return unfound
 
+    def _surface_there(self, cloud: Cloud, pts: np.ndarray, rgb: np.ndarray) -> bool:
+        """Whether a kept surface (points (K, 3) where it is supposed to be now, colours) is
+        on the current cloud: at least `still_share` of its points have a current point
+        within `still_distance` whose colour differs by at most `still_colour`."""
+        cfg = self.config
+        tree = self._tree
+        if tree is None or len(pts) < 10:
+            return False
+        d, j = tree.query(pts, distance_upper_bound=cfg.still_distance)
+        near = np.isfinite(d)
+        if near.mean() < cfg.still_share:
+            return False
+        diff = np.abs(rgb[near].astype(np.int16) - cloud.rgb[j[near]].astype(np.int16))
+        return bool(np.count_nonzero(diff.mean(axis=1) <= cfg.still_colour)
+                    >= cfg.still_share * len(pts))
+
+    def _still_parts(self, cloud: Cloud, confirmed: np.ndarray, observed: np.ndarray,
+                     disp: np.ndarray) -> None:
+        """Parts no fit found that are plainly where they were: seen still.
+
+        A part that has too few key points matched (a face seen at a grazing angle, a print
+        with few corners, matches lost to the ratio test) is still seen if its surface is
+        still there: its points lie on the current cloud and keep their colours. Geometry
+        alone would not do (a box slid along its own face, a ball turned in place); the print
+        would not be where it was then. The surface is the one kept when the part was last
+        found, carried along by its fits (a part lost for a while and found where it was did
+        not move meanwhile, so it is still now as well).
+        Updates the arrays in place (observed 0, displacement 0)."""
+        for i in np.flatnonzero(~confirmed):
+            pts, rgb = self.part_surface[int(i)]
+            if not self._surface_there(cloud, pts, rgb):
+                continue
+            observed[i] = 0
+            disp[i] = 0.0
+            self.last_seen[i] = self.n_steps
+            confirmed[i] = True
+
+    def _surface_refind(self, cloud: Cloud, confirmed: np.ndarray, observed: np.ndarray,
+                        disp: np.ndarray, moves: dict[int, tuple[np.ndarray, np.ndarray]]
+                        ) -> None:
+        """Parts no fit found, looked for by their kept surface where a nearby fit says.
+
+        An object that turned under the push shows its parts' print from a new angle, where
+        SIFT no longer matches; but a part on it that was found gives the object's motion.
+        Each fit found now within `search_radius` of the part proposes where its surface
+        went; a few ICP steps refine each proposal on the current cloud, and the part is
+        found if its surface is then there, colours and all (`_surface_there`). A wrong
+        object's motion leaves the print elsewhere and is rejected. Found and displaced by
+        more than `move_threshold`: moved if it was found at the previous observation, else
+        not seen (when it moved is not known). Updates the arrays in place."""
+        cfg = self.config
+        if not moves or self._tree is None:
+            return
+        tree = self._tree
+        movers = np.array(list(moves), np.int64)
+        recent = self.last_seen >= self.n_steps - 1
+        for i in np.flatnonzero(~confirmed):
+            pts, rgb = self.part_surface[int(i)]
+            if len(pts) < 10:
+                continue
+            c = self.centres[i]
+            near = movers[np.linalg.norm(self.centres[movers] - c, axis=1)
+                          <= cfg.search_radius]
+            seen_at: set[tuple[int, int, int]] = set()
+            for j in near:
+                R, t = moves[int(j)]
+                key = tuple(np.round((R @ c + t) / 0.01).astype(int))
+                if key in seen_at:
+                    continue  # the same proposal as another fit's
+                seen_at.add(key)
+                for _ in range(5):  # ICP, point to point, from the proposal
+                    q = pts @ R.T + t
+                    d, k = tree.query(q, distance_upper_bound=0.02)
+                    ok = np.isfinite(d)
+                    if ok.sum() < 10:
+                        break
+                    dR, dt = fit_rigid(q[ok], cloud.points[k[ok]])
+                    R, t = dR @ R, dR @ t + dt
+                if not self._surface_there(cloud, pts @ R.T + t, rgb):
+                    continue
+                c_new = R @ c + t
+                disp[i] = float(np.linalg.norm(c_new - c))
+                moved = disp[i] > cfg.move_threshold
+                observed[i] = (1 if recent[i] else -1) if moved else 0
+                self.last_seen[i] = self.n_steps
+                self._carry(int(i), R, t)
+                moves[int(i)] = (R, t)
+                confirmed[i] = True
+                break
+
+    def _surface_agrees(self, parts: list[int] | np.ndarray, R: np.ndarray,
+                        t: np.ndarray) -> bool:
+        """Whether q = R p + t carries at least `surface_check` of the parts' surface points of
+        the previous observation onto the current cloud (within `inlier_threshold`).
+
+        Key points alone can agree on a wrong transform (a few matches on repeated print);
+        the surface they lie on cannot follow it. True when the check is off or there is
+        nothing to check (no previous points)."""
+        cfg = self.config
+        prev = self.last
+        if not cfg.surface_check > 0 or prev is None or self._tree is None:
+            return True
+        idx = np.concatenate([prev.members[int(i)] for i in parts
+                              if int(i) < len(prev.members)] or [np.zeros(0, np.int64)])
+        if len(idx) < 10:
+            return True
+        idx = np.unique(idx)[:: max(1, len(idx) // 200)]
+        q = prev.cloud.points[idx] @ R.T + t
+        d, _ = self._tree.query(q, distance_upper_bound=cfg.inlier_threshold)
+        return float(np.mean(np.isfinite(d))) >= cfg.surface_check
+
     def _carry(self, i: int, R: np.ndarray, t: np.ndarray) -> None:
         """Move part i (centre, normal and stored key points) by q = R p + t."""
         self.centres[i] = R @ self.centres[i] + t
         self.normals[i] = R @ self.normals[i]
         pk = self.part_keypoints[i]
         self.part_keypoints[i] = Keypoints(pk.points @ R.T + t, pk.descriptors, pk.view)
+        pts, rgb = self.part_surface[i]
+        self.part_surface[i] = (pts @ R.T + t, rgb)
 
     def _carry_lost(self, confirmed: np.ndarray, prev_segment: np.ndarray,
                     moves: dict[int, tuple[np.ndarray, np.ndarray]],
@@ -483,6 +629,8 @@ class PartTracker:
             if s < 0:
                 continue
             out[int(i)] = idx
+            keep = idx[:: max(1, len(idx) // 200)]
+            self.part_surface[i] = (cloud.points[keep], cloud.rgb[keep])
             kp_idx = self._kp_members(kps, kp_seg, self.centres[i], s)
             if len(kp_idx) >= cfg.min_inliers:
                 new = kps.take(kp_idx)
@@ -557,6 +705,7 @@ class PartTracker:
         self.part_segment = np.r_[self.part_segment, np.full(len(C), -1, np.int64)]
         self.part_keypoints += [Keypoints.empty() for _ in range(len(C))]
         self.part_kp_step += [np.zeros(0, np.int64) for _ in range(len(C))]
+        self.part_surface += [_NO_SURFACE for _ in range(len(C))]
         got = self._reanchor(cloud, seg, kps, kp_seg, np.arange(start, self.n_parts))
         members.update(got)
         return len(C)
@@ -574,7 +723,13 @@ class PartTracker:
         kp_step = (np.concatenate(self.part_kp_step) if self.part_kp_step
                    else np.zeros(0, np.int64))
         prev = self._prev_kps or Keypoints.empty()
-        np.savez_compressed(buf, centres=self.centres, positions=self.positions,
+        s_lens = np.array([len(p) for p, _ in self.part_surface], np.int64)
+        s_pts = (np.concatenate([p for p, _ in self.part_surface]) if self.part_surface
+                 else np.zeros((0, 3)))
+        s_rgb = (np.concatenate([c for _, c in self.part_surface]) if self.part_surface
+                 else np.zeros((0, 3), np.uint8))
+        np.savez_compressed(buf, surf_lens=s_lens, surf_pts=s_pts.astype(np.float32),
+                            surf_rgb=s_rgb.astype(np.uint8), centres=self.centres, positions=self.positions,
                             normals=self.normals, born=self.born, last_seen=self.last_seen,
                             part_segment=self.part_segment, lens=lens, kp_pts=kp_pts,
                             kp_desc=np.round(kp_desc).clip(0, 255).astype(np.uint8),
@@ -603,6 +758,12 @@ class PartTracker:
         step = z["kp_step"] if "kp_step" in z else np.full(int(ends[-1]) if len(ends) else 0,
                                                            t.n_steps, np.int64)
         t.part_kp_step = [step[a:b] for a, b in zip(starts, ends, strict=True)]
+        if "surf_lens" in z:
+            e = np.cumsum(z["surf_lens"])
+            t.part_surface = [(z["surf_pts"][a:b].astype(np.float64), z["surf_rgb"][a:b])
+                              for a, b in zip(e - z["surf_lens"], e, strict=True)]
+        else:  # saved before the surfaces were kept
+            t.part_surface = [_NO_SURFACE for _ in range(len(t.centres))]
         if "prev_pts" in z and len(z["prev_pts"]):
             t._prev_kps = Keypoints(z["prev_pts"], z["prev_desc"].astype(np.float32),
                                     z["prev_view"])

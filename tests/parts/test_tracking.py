@@ -193,7 +193,8 @@ def test_a_part_without_key_points_reads_its_movement_off_its_segment(
         views = _views(robot.observe())
         with_seg = PartTracker.load(state)
         without = PartTracker.load({**state, "config": {**state["config"],
-                                                        "segment_fit": False}})
+                                                        "segment_fit": False,
+                                                        "still_check": False}})
         r_with = with_seg.step(views, np.random.default_rng(0))
         r_without = without.step(views, np.random.default_rng(0))
         assert r_without.observed[j] == -1
@@ -203,6 +204,51 @@ def test_a_part_without_key_points_reads_its_movement_off_its_segment(
         # parts of the other objects: nothing is seen moving either way
         others = np.flatnonzero(objs != 0)
         assert np.all(r_with.observed[others] <= 0)
+    finally:
+        robot.restore_state(saved)
+
+
+def test_a_part_no_fit_finds_is_found_by_its_surface(apart_scene: PybulletRobot) -> None:
+    """Surface checks: a part whose key points match nothing is found still by its kept
+    surface and colours when its object did not move, and found where a neighbour's fit
+    says (refined by ICP, checked by surface and colour) when it did; without the checks
+    it is not seen."""
+    robot = apart_scene
+    saved = robot.save_state()
+    try:
+        cfg = TrackerConfig(segment_fit=False)
+        tracker = PartTracker(cfg)
+        tracker.first(_views(robot.observe()))
+        links, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
+                                    robot.link_object)
+        on0 = np.flatnonzero(objs == 0)
+        others = np.flatnonzero((objs >= 0) & (objs != 0))
+        assert len(on0) >= 3 and len(others) >= 2
+        blind = [int(on0[0]), int(others[0])]  # one on the pushed object, one elsewhere
+        for j in blind:
+            pk = tracker.part_keypoints[j]
+            tracker.part_keypoints[j] = type(pk)(pk.points,
+                                                 np.zeros_like(pk.descriptors) + 255.0, pk.view)
+        state = tracker.save()
+        poses0 = robot.link_poses()
+        centre0 = tracker.centres[blind[0]].copy()
+        plan = plan_push(tracker.last.cloud.points, tracker.centres[on0[1]],
+                         tracker.normals[on0[1]])
+        robot.push(plan.start, plan.direction, plan.distance)
+        views = _views(robot.observe())
+        poses1 = robot.link_poses()
+        checked = PartTracker.load(state)
+        plain = PartTracker.load({**state, "config": {**state["config"],
+                                                      "still_check": False}})
+        r = checked.step(views, np.random.default_rng(0))
+        r_plain = plain.step(views, np.random.default_rng(0))
+        assert r_plain.observed[blind[0]] == -1 and r_plain.observed[blind[1]] == -1
+        assert r.observed[blind[1]] == 0  # its object stood: seen still
+        assert r.observed[blind[0]] == 1  # moved with its object
+        T0, T1 = poses0[links[blind[0]]], poses1[links[blind[0]]]
+        truth = T1[:3, :3] @ (T0[:3, :3].T @ (centre0 - T0[:3, 3])) + T1[:3, 3]
+        assert np.linalg.norm(truth - centre0) > 0.03
+        assert np.linalg.norm(checked.centres[blind[0]] - truth) < 0.015
     finally:
         robot.restore_state(saved)
 
@@ -277,7 +323,8 @@ def test_older_key_points_find_a_part_its_latest_do_not(apart_scene: PybulletRob
     saved = robot.save_state()
     try:
         tracker = PartTracker(TrackerConfig(model_steps=2, model_fallback=True,
-                                            segment_fit=False, carry_lost=False))
+                                            segment_fit=False, carry_lost=False,
+                                            still_check=False))
         tracker.first(_views(robot.observe()))
         tracker.step(_views(robot.observe()), np.random.default_rng(0))
         _, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
