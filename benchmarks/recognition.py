@@ -13,11 +13,20 @@ starts). Methods:
 - knn1 / knn (k = 3) / knn5: vision-only k-nearest-neighbour matching on the views of the
   random trials, the views combined as independent evidence (no proprioception).
 
+Likelihood calibration (`--calibration cell`, the default): `--calibration-views` held-out
+views per object are rendered with a random grasp (cached beside the library), and each
+object's map gets a per-cell likelihood scale from their distances (see
+`core.recognition.calibration`); `object` gives one scale per object, `none` the single
+library-wide sigma of earlier runs.
+
 Curves (index 0 = the first view, before any rotation): "<method>/accuracy" (the most probable
 object is the true one) and "<method>/entropy" (nats); a trial that stopped (H < 0.1) keeps
 its last values. Figures: accuracy at iterations 3, 5, 10, 15, accuracy per object after 10
-iterations, single-view kNN accuracy, iterations used, viewpoint-control error, and timings
-(a filter step, one planning pass over the 9 x 14 raster).
+iterations, single-view kNN accuracy, iterations used, calibration (share of runs stopped at
+H < 0.1 and right among them; mean P(true) and mean confidence against accuracy; a
+reliability table), viewpoint-control error, and timings (medians of repeated calls: a filter
+step, one planning pass over the 9 x 14 raster; with their 90th percentiles and the load
+average, as the machine may be shared).
 """
 
 from __future__ import annotations
@@ -87,7 +96,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "or per object and view-sphere cell")
     parser.add_argument("--calibration-views", type=int, default=120,
                         help="held-out views per object rendered for the calibration (cached)")
-    parser.add_argument("--calibration-neighbours", type=int, default=12,
+    parser.add_argument("--calibration-neighbours", type=int, default=30,
                         help="held-out views averaged per map cell for the per-cell scale")
     parser.add_argument("--calibration-floor", type=float, default=1.0,
                         help="the per-region scale never goes below this")

@@ -19,6 +19,13 @@ nearest the cell (weights 1 / (angle + smoothing_deg)), rms_all that of every he
 the set. The floor (1 by default) means a region is never trusted *more* than the library's
 sigma says; the cap bounds what a few bad views can do. `per_object=True` gives one scale per
 object instead (its rms over the set's).
+
+The average is broad on purpose (30 neighbours: with 120 views on the paper's region about
+25 degrees around a cell). The regions to distrust are broad (the pole, a 10-degree band
+at the region's edges); a distinguishing mark shows in a small patch, and its partly visible
+views are far from the map too, so a fine-grained scale would also discount the very views
+that tell the objects apart (measured on the cups: 12 neighbours cost the variance
+criterion up to 10 points of accuracy at iterations 4-11, 30 neighbours none).
 """
 
 from __future__ import annotations
@@ -51,7 +58,7 @@ def heldout_distances(maps: ViewMaps, views: list[HeldOut]) -> list[np.ndarray]:
     return out
 
 
-def scale_map(maps: ViewMaps, views: list[HeldOut], k_nearest: int = 12, smoothing_deg: float = 5.0,
+def scale_map(maps: ViewMaps, views: list[HeldOut], k_nearest: int = 30, smoothing_deg: float = 5.0,
               floor: float = 1.0, cap: float = 4.0, per_object: bool = False) -> np.ndarray:
     """The per-cell likelihood scale (K, n_el, n_az) float32 (see the module notes).
 

@@ -26,6 +26,9 @@ Where this departs from the printed paper, and why:
   `outside_sigmas * sigma`), not removal (Sec. V-A). The same level caps the cost of any one
   view (a robust likelihood; the paper has none): the maps are interpolated from keyframes,
   and a badly learned cell must not rule out the true object for good.
+- Optionally (not in the paper) the maps carry a per-cell scale s (`ViewMaps.scale`, from
+  held-out views, `core.recognition.calibration`): the distance is divided by s, so views
+  where an object's map is known to be unreliable count less.
 """
 
 from __future__ import annotations

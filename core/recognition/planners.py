@@ -26,6 +26,9 @@ Departures from the printed equations (the evident intent is implemented):
   weighted mean of the entropies. Observations z_m are the expected views of M particles
   drawn by weight (systematically, so deterministically) after the move, each with
   p(z_m | a) = 1/M as in the paper.
+- With a per-cell likelihood scale on the maps (not in the paper) the expected entropy uses
+  the filter's scaled likelihood, and the variance criterion's D is divided by the planning
+  particles' mean squared scale at the candidate (spreads in units of the filter's noise).
 """
 
 from __future__ import annotations
