@@ -29,11 +29,12 @@ from threadpoolctl import threadpool_limits
 
 from core.recognition import particle_filter as pf
 from core.recognition.background import remove_background
+from core.recognition.calibration import scale_map, with_scale
 from core.recognition.exploration import ExplorationConfig
 from core.recognition.features import view_features
 from core.recognition.planners import PlannerConfig, PlanningMaps
 from core.recognition.recogniser import Iteration, Recogniser, RecognitionConfig
-from robots.inhand import InHandConfig, InHandRobot, learned_library
+from robots.inhand import InHandConfig, InHandRobot, learned_calibration, learned_library
 from robots.recognition_objects import SETS, object_set
 
 
@@ -56,13 +57,16 @@ class RecognitionEpisode:
 
     criterion: the planner ("variance", "entropy", "random"); resampling: "bootstrap" or
     "paper"; grasp_jitter_deg: the unknown turn of the object in the hand is uniform within
-    +-this; n_display: particles reported for the 3-D view (the heaviest).
+    +-this; n_display: particles reported for the 3-D view (the heaviest);
+    calibration_views: held-out views per object rendered (once, cached beside the library)
+    for the per-cell likelihood scale of `core.recognition.calibration`, as the benchmark
+    uses by default (0: the single library-wide sigma).
     """
 
     def __init__(self, scene: str | None = None, seed: int = 0, *, cache: str | Path | None = None,
                  particles: int = 75, criterion: str = "variance", resampling: str = "bootstrap",
                  grasp_jitter_deg: float = 10.0, max_frames: int = 320, n_display: int = 600,
-                 move_seconds: float = 0.0) -> None:
+                 move_seconds: float = 0.0, calibration_views: int = 120) -> None:
         set_name, obj = parse_scene(scene)
         # The episode runs in its own process: one BLAS/OpenMP thread for all its small
         # products (threads only slow them down, badly so on a busy machine).
@@ -80,6 +84,12 @@ class RecognitionEpisode:
                                        exploration=ExplorationConfig(max_frames=max_frames,
                                                                      region=self.robot_config.region))
         self.maps = self.library.maps()
+        if calibration_views < 0:
+            raise ValueError("calibration_views must be non-negative")
+        if calibration_views > 0:
+            views = learned_calibration(self.library.folder, specs, int(calibration_views),
+                                        float(grasp_jitter_deg), 0, self.robot_config)
+            self.maps = with_scale(self.maps, scale_map(self.maps, views))
         self.config = RecognitionConfig(
             filter=pf.FilterConfig(particles_per_object=particles, sigma=self.library.calibrated_sigma(),
                                    resampling=resampling, region=self.robot_config.region),  # type: ignore[arg-type]

@@ -17,7 +17,7 @@ def cache(tmp_path_factory):
 
 
 def _episode(cache, seed: int = 4, scene: str = "cups:cup-red-side") -> RecognitionEpisode:
-    return RecognitionEpisode(scene, seed, cache=cache, max_frames=40, particles=40)
+    return RecognitionEpisode(scene, seed, cache=cache, max_frames=40, particles=40, calibration_views=4)
 
 
 def test_parse_scene() -> None:
@@ -31,6 +31,9 @@ def test_parse_scene() -> None:
 def test_episode_protocol(cache) -> None:
     ep = _episode(cache)
     try:
+        # The calibrated per-cell likelihood scale is in use (never below 1).
+        assert ep.maps.scale is not None and ep.maps.scale.shape == ep.maps.learned.shape
+        assert ep.maps.scale.min() >= 1.0 and ep.pmaps.maps is ep.maps
         b = ep.reset()
         assert b["objects"] == ep.names and len(b["probabilities"]) == 6
         assert sum(b["probabilities"]) == pytest.approx(1.0)
