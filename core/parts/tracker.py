@@ -100,6 +100,9 @@ class TrackerConfig:
             seen still (0) when its surface is where it was: at least `still_share` of its
             previous points have a current point within `still_distance` whose colour
             differs by at most `still_colour` (mean absolute RGB difference, 0-255).
+        icp_refine: refine each accepted fit by a few ICP steps of the part's kept surface on
+            the current cloud, kept if that surface is then there (`still_check`'s test).
+            Measured on 4 scenes it did not lower the drift of found parts; off by default.
     """
 
     radius: float = 0.06
@@ -129,6 +132,7 @@ class TrackerConfig:
     still_distance: float = 0.006
     still_share: float = 0.8
     still_colour: float = 40.0
+    icp_refine: bool = False
 
     def __post_init__(self) -> None:
         if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
@@ -215,6 +219,7 @@ class PartTracker:
         # The previous observation's key points and their surface segments (segment fits).
         self._prev_kps: Keypoints | None = None
         self._prev_kp_seg = np.zeros(0, np.int64)
+        self._cloud_now: Cloud | None = None  # the cloud being tracked into
 
     @property
     def n_parts(self) -> int:
@@ -268,6 +273,7 @@ class PartTracker:
         cfg = self.config
         cloud, seg, kps, kp_seg = self._perceive(views)
         self._tree = cKDTree(cloud.points) if len(cloud) else None
+        self._cloud_now = cloud
         n_old = self.n_parts
         if pushed and n_old:
             self.n_steps += 1
@@ -365,6 +371,7 @@ class PartTracker:
         self.last_seen[i] = self.n_steps
         # The part is carried along by the least-squares fit on the inliers (steadier than a
         # 3-point sample; the moved/still decision above is the paper's).
+        R_ls, t_ls = self._refine(i, R_ls, t_ls)
         self._carry(i, R_ls, t_ls)
         moves[i] = (R_ls, t_ls)
         confirmed[i] = True
@@ -421,8 +428,9 @@ class PartTracker:
                 observed[i] = 1 if disp[i] > cfg.move_threshold else 0
                 n_match[i], n_inl[i] = len(pairs), fit.n_inliers
                 self.last_seen[i] = self.n_steps
-                self._carry(int(i), R_ls, t_ls)
-                moves[int(i)] = (R_ls, t_ls)
+                R_i, t_i = self._refine(int(i), R_ls, t_ls)
+                self._carry(int(i), R_i, t_i)
+                moves[int(i)] = (R_i, t_i)
                 confirmed[i] = True
         return unfound
 
@@ -463,6 +471,32 @@ class PartTracker:
             self.last_seen[i] = self.n_steps
             confirmed[i] = True
 
+    def _icp(self, cloud: Cloud, pts: np.ndarray, R: np.ndarray, t: np.ndarray, *,
+             gate: float, steps: int = 5) -> tuple[np.ndarray, np.ndarray]:
+        """(R, t) refined by point-to-point ICP of `pts` (K, 3) on the current cloud, with
+        correspondences within `gate` metres."""
+        tree = self._tree
+        if tree is None:
+            return R, t
+        for _ in range(steps):
+            q = pts @ R.T + t
+            d, k = tree.query(q, distance_upper_bound=gate)
+            ok = np.isfinite(d)
+            if ok.sum() < 10:
+                break
+            dR, dt = fit_rigid(q[ok], cloud.points[k[ok]])
+            R, t = dR @ R, dR @ t + dt
+        return R, t
+
+    def _refine(self, i: int, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Part i's accepted fit refined by ICP of its kept surface (`icp_refine`)."""
+        cloud = self._cloud_now
+        pts, rgb = self.part_surface[i]
+        if not self.config.icp_refine or cloud is None or len(pts) < 10:
+            return R, t
+        R2, t2 = self._icp(cloud, pts, R, t, gate=0.01, steps=3)
+        return (R2, t2) if self._surface_there(cloud, pts @ R2.T + t2, rgb) else (R, t)
+
     def _surface_refind(self, cloud: Cloud, confirmed: np.ndarray, observed: np.ndarray,
                         disp: np.ndarray, moves: dict[int, tuple[np.ndarray, np.ndarray]]
                         ) -> None:
@@ -479,7 +513,6 @@ class PartTracker:
         cfg = self.config
         if not moves or self._tree is None:
             return
-        tree = self._tree
         movers = np.array(list(moves), np.int64)
         recent = self.last_seen >= self.n_steps - 1
         for i in np.flatnonzero(~confirmed):
@@ -496,14 +529,7 @@ class PartTracker:
                 if key in seen_at:
                     continue  # the same proposal as another fit's
                 seen_at.add(key)
-                for _ in range(5):  # ICP, point to point, from the proposal
-                    q = pts @ R.T + t
-                    d, k = tree.query(q, distance_upper_bound=0.02)
-                    ok = np.isfinite(d)
-                    if ok.sum() < 10:
-                        break
-                    dR, dt = fit_rigid(q[ok], cloud.points[k[ok]])
-                    R, t = dR @ R, dR @ t + dt
+                R, t = self._icp(cloud, pts, R, t, gate=0.02)
                 if not self._surface_there(cloud, pts @ R.T + t, rgb):
                     continue
                 c_new = R @ c + t
