@@ -24,13 +24,14 @@ import numpy as np
 
 from core.recognition import particle_filter as pf
 from core.recognition.background import remove_background
+from core.recognition.calibration import scale_map, with_scale
 from core.recognition.exploration import ExplorationConfig
 from core.recognition.features import FeatureConfig, view_features
 from core.recognition.library import Library, check_name
 from core.recognition.planners import PlannerConfig
 from core.recognition.recogniser import Recogniser, RecognitionConfig
-from core.recognition.view_map import MapGrid
-from robots.inhand import InHandConfig, InHandRobot, teach
+from core.recognition.view_map import MapGrid, ViewMaps
+from robots.inhand import InHandConfig, InHandRobot, learned_calibration, teach
 from robots.recognition_objects import SETS, object_set
 
 
@@ -65,6 +66,8 @@ def _parser(prog: str = "python -m robots.inhand_library") -> argparse.ArgumentP
     g.add_argument("--criterion", choices=["variance", "entropy", "random"], default="variance")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--iterations", type=int, default=15)
+    g.add_argument("--calibration-views", type=int, default=120,
+                   help="held-out views per object for the per-cell likelihood scale (0: none)")
     return p
 
 
@@ -128,8 +131,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     spec = _spec(args.set, args.object)
     if args.iterations < 0:
         raise ValueError("--iterations must be non-negative")
+    if args.calibration_views < 0:
+        raise ValueError("--calibration-views must be non-negative")
     maps = lib.maps()
     rc = InHandConfig()
+    maps = _calibrated(lib, maps, args.set, args.calibration_views, rc)
     s_world, s_robot, s_filter = np.random.SeedSequence(args.seed).spawn(3)
     world = np.random.default_rng(s_world)
     cfg = RecognitionConfig(
@@ -154,6 +160,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "probabilities": dict(zip(lib.names, p.round(4).tolist(), strict=True)),
             "iterations": [{"viewpoint": it.viewpoint.round(2).tolist(), "entropy": round(it.entropy, 4)}
                            for it in rec.history]}
+
+
+def _calibrated(lib: Library, maps: ViewMaps, set_name: str, n_views: int, rc: InHandConfig) -> ViewMaps:
+    """The maps with the per-cell likelihood scale of `core.recognition.calibration`, from
+    held-out views (rendered once, cached beside the library) of the library's objects that
+    belong to the set; objects under other names keep the library's sigma (scale 1)."""
+    by_name = {s.name: s for s in object_set(set_name)}
+    known = [n for n in lib.names if n in by_name]
+    if n_views == 0 or not known or lib.folder is None:
+        return maps
+    views = dict(zip(known, learned_calibration(lib.folder, [by_name[n] for n in known], n_views,
+                                                10.0, 0, rc), strict=True))
+    empty = (np.zeros((0, 2)), np.zeros((0, maps.dim), np.float32))
+    return with_scale(maps, scale_map(maps, [views.get(n, empty) for n in lib.names]))
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "python -m robots.inhand_library") -> int:

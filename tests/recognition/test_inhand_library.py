@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from robots.inhand_library import main
 
 
@@ -25,8 +27,15 @@ def test_library_command_line(tmp_path, capsys) -> None:
     code, out, _ = _run(capsys, "rename", lib, "blue", "cup-blue")
     assert [o["name"] for o in out["objects"]] == ["cup-plain", "cup-red-side", "cup-blue"]
     code, out, _ = _run(capsys, "recognise", lib, "--set", "cups", "--object", "cup-red-side",
-                        "--iterations", "2")
+                        "--iterations", "2", "--calibration-views", "3")
     assert code == 0 and out["held"] == "cup-red-side"
+    # Held-out views for the per-cell likelihood scale: the set's objects only ("cup-blue" is
+    # not a name of the set), cached beside the library.
+    with np.load(tmp_path / "lib.calibration-3-10-0.npz") as z:
+        assert z["names"].tolist() == ["cup-plain", "cup-red-side"] and z["vp0"].shape == (3, 2)
+    code, _, err = _run(capsys, "recognise", lib, "--set", "cups", "--object", "cup-red-side",
+                        "--calibration-views", "-1")
+    assert code == 2 and "calibration-views" in err
     assert out["recognised"] in ("cup-plain", "cup-red-side", "cup-blue")
     assert abs(sum(out["probabilities"].values()) - 1) < 1e-3 and 1 <= len(out["iterations"]) <= 3
     code, out, _ = _run(capsys, "delete", lib, "cup-plain")
