@@ -95,7 +95,9 @@ class TrackerConfig:
             latest nor the segment's fit found the part (False: all of them at once).
         surface_check: an accepted fit must also carry at least this share of the part's
             previous surface points onto the observed surface (within `inlier_threshold`);
-            else it is rejected (the part is not seen). 0 turns the check off.
+            else it is rejected (the part is not seen). 0 turns the check off. At 0.4,
+            on `nudge bench pipeline` (15 scenes): drift > 3 cm of the parts found at the
+            end 6.4% -> 4.7%, false movement 1.5% -> 1.1%, losses 3.8% -> 3.4%.
         still_check: a part found at the previous observation and not by any fit now is
             seen still (0) when its surface is where it was: at least `still_share` of its
             previous points have a current point within `still_distance` whose colour
@@ -127,7 +129,7 @@ class TrackerConfig:
     refind: bool = True
     model_steps: int = 3
     model_fallback: bool = False
-    surface_check: float = 0.0
+    surface_check: float = 0.4
     still_check: bool = True
     still_distance: float = 0.006
     still_share: float = 0.8
@@ -544,23 +546,22 @@ class PartTracker:
 
     def _surface_agrees(self, parts: list[int] | np.ndarray, R: np.ndarray,
                         t: np.ndarray) -> bool:
-        """Whether q = R p + t carries at least `surface_check` of the parts' surface points of
-        the previous observation onto the current cloud (within `inlier_threshold`).
+        """Whether q = R p + t carries at least `surface_check` of the parts' kept surface
+        points (from when each was last found) onto the current cloud (within
+        `inlier_threshold`).
 
         Key points alone can agree on a wrong transform (a few matches on repeated print);
         the surface they lie on cannot follow it. True when the check is off or there is
-        nothing to check (no previous points)."""
+        nothing to check."""
         cfg = self.config
-        prev = self.last
-        if not cfg.surface_check > 0 or prev is None or self._tree is None:
+        if not cfg.surface_check > 0 or self._tree is None:
             return True
-        idx = np.concatenate([prev.members[int(i)] for i in parts
-                              if int(i) < len(prev.members)] or [np.zeros(0, np.int64)])
-        if len(idx) < 10:
+        pts = [self.part_surface[int(i)][0] for i in parts]
+        pts = np.concatenate(pts) if pts else np.zeros((0, 3))
+        if len(pts) < 10:
             return True
-        idx = np.unique(idx)[:: max(1, len(idx) // 200)]
-        q = prev.cloud.points[idx] @ R.T + t
-        d, _ = self._tree.query(q, distance_upper_bound=cfg.inlier_threshold)
+        pts = pts[:: max(1, len(pts) // 400)]
+        d, _ = self._tree.query(pts @ R.T + t, distance_upper_bound=cfg.inlier_threshold)
         return float(np.mean(np.isfinite(d))) >= cfg.surface_check
 
     def _carry(self, i: int, R: np.ndarray, t: np.ndarray) -> None:

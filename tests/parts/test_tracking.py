@@ -253,6 +253,28 @@ def test_a_part_no_fit_finds_is_found_by_its_surface(apart_scene: PybulletRobot)
         robot.restore_state(saved)
 
 
+def test_a_fit_its_surface_does_not_follow_is_rejected(apart_scene: PybulletRobot) -> None:
+    """Surface check: key points that agree on a transform the part's surface does not
+    follow (here: its stored key points 7 cm above where they were seen, so that RANSAC
+    accepts a 7 cm drop into the table) give no movement; without the check it is false
+    movement. The part is then seen still by its surface."""
+    robot = apart_scene
+    tracker = PartTracker(TrackerConfig())
+    tracker.first(_views(robot.observe()))
+    j = int(np.argmax([len(k) for k in tracker.part_keypoints]))
+    pk = tracker.part_keypoints[j]
+    tracker.part_keypoints[j] = type(pk)(pk.points + [0.0, 0.0, 0.07], pk.descriptors,
+                                         pk.view)
+    state = tracker.save()
+    views = _views(robot.observe())
+    off = PartTracker.load({**state, "config": {**state["config"], "surface_check": 0.0,
+                                                "still_check": False}})
+    r_off = off.step(views, np.random.default_rng(0))
+    r_on = PartTracker.load(state).step(views, np.random.default_rng(0))
+    assert r_off.observed[j] == 1 and r_off.displacement[j] > 0.06
+    assert r_on.observed[j] == 0
+
+
 def test_a_part_lost_for_longer_is_found_again_anywhere(apart_scene: PybulletRobot) -> None:
     """Re-finding: object 1 is taken away for two observations and put back 15 cm off; its
     parts are looked for in the whole scene, found, and their centres follow the object
