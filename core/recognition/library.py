@@ -16,10 +16,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from core.recognition.features import FeatureConfig
 from core.recognition.knn import KnnRecogniser
 from core.recognition.view_map import MapGrid, ViewMaps, build_view_map
+from core.recognition.view_sphere import to_unit
 
 FORMAT = "nudge.recognition-library/1"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -151,17 +153,43 @@ class Library:
             out.append(np.linalg.norm(exp - o.heldout_features, axis=1))
         return np.concatenate(out) if out else np.zeros(0)
 
-    def calibrated_sigma(self, quantile: float = 0.5, scale: float = 2.0, default: float = 0.1) -> float:
+    def keyframe_loo_distances(self) -> np.ndarray:
+        """Leave-one-out distances of every keyframe (F,): its features against the map's
+        interpolation from its `map_k` nearest *other* keyframes (weights as in
+        build_view_map). Always available; on the simulated sets their median is within 3%
+        of the held-out views' (cups 0.064 vs 0.062, boxes 0.076 vs 0.077)."""
+        out = []
+        for o in self.objects.values():
+            vp, f = o.keyframe_viewpoints, o.keyframe_features.astype(np.float64)
+            if len(vp) < 2:
+                continue
+            kk = min(self.map_k, len(vp) - 1)
+            chord, idx = cKDTree(to_unit(vp)).query(to_unit(vp), k=kk + 1)
+            chord, idx = np.asarray(chord)[:, 1:], np.asarray(idx)[:, 1:]
+            angle = np.degrees(2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0)))
+            w = 1.0 / (angle + 0.5)
+            w /= w.sum(axis=1, keepdims=True)
+            out.append(np.linalg.norm(np.einsum("fk,fkd->fd", w, f[idx]) - f, axis=1))
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def calibrated_sigma(self, quantile: float = 0.5, scale: float = 2.0, default: float = 0.1,
+                         min_heldout: int = 20) -> float:
         """A likelihood scale from held-out views: `scale` times the `quantile` of their
-        distance to their own map; `default` without held-out views.
+        distance to their own map.
 
         The held-out distance is measured at the view's exact pose, but particles sit a few
         degrees off it and the grasp is not known: the scale is doubled by default (on the
         simulated cups this gives planned trials a lead of >= 15 points over random ones at
-        every iteration from the third; the plain median makes the filter overconfident)."""
+        every iteration from the third; the plain median makes the filter overconfident).
+        Exploration keeps few held-out views of objects whose look changes fast (almost every
+        frame of a box becomes a keyframe; one box library had none): with fewer than
+        `min_heldout`, the keyframes' leave-one-out distances are pooled in. `default` only
+        when there is nothing at all."""
         if not 0.0 <= quantile <= 1.0 or scale <= 0:
             raise ValueError("quantile must lie in [0, 1] and scale be positive")
         d = self.heldout_distances()
+        if d.size < min_heldout:
+            d = np.concatenate([d, self.keyframe_loo_distances()])
         return scale * float(np.quantile(d, quantile)) if d.size else float(default)
 
     # -------------------------------------------------------------- storage

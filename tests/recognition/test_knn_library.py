@@ -65,3 +65,31 @@ def test_library_rejects_bad_input(tmp_path) -> None:
         lib.delete("missing")
     with pytest.raises(ValueError, match="not a recognition library"):
         Library.load(tmp_path)
+
+
+def test_sigma_falls_back_on_keyframe_leave_one_out_distances() -> None:
+    d = FeatureConfig().size
+    rng = np.random.default_rng(0)
+    lib = Library(MapGrid(step_deg=6.0), FeatureConfig(), map_k=2)
+    # Keyframes along the equator every 10 degrees whose features alternate between two
+    # vectors a, b: leaving out an inner keyframe, its two nearest others (10 degrees either
+    # side) are of the other kind, so the prediction is the other vector: distance |a - b|.
+    a = np.zeros(d, np.float32)
+    b = np.zeros(d, np.float32)
+    a[0], b[1] = 0.3, 0.3
+    vp = np.stack([np.full(12, 60.0), 145.0 + 10.0 * np.arange(12)], axis=1)
+    feats = np.stack([a if i % 2 else b for i in range(12)])
+    lib.add("alt", vp, feats)
+    loo = lib.keyframe_loo_distances()
+    assert loo.shape == (12,)
+    np.testing.assert_allclose(loo[1:-1], np.linalg.norm(a - b), rtol=1e-6)
+    # No held-out views: the sigma comes from the leave-one-out distances, not the default.
+    assert lib.calibrated_sigma() == pytest.approx(2.0 * np.median(loo))
+    # Enough held-out views: they alone decide.
+    ho_vp = np.stack([np.full(30, 60.0), rng.uniform(150, 250, 30)], axis=1)
+    exp, _ = lib.maps().lookup(np.zeros(30, int), ho_vp)
+    ho = exp + 0.05 * np.eye(d, dtype=np.float32)[2]
+    lib.add("alt", vp, feats, ho_vp, ho)
+    assert lib.calibrated_sigma() == pytest.approx(2.0 * 0.05, rel=1e-4)
+    assert lib.calibrated_sigma(min_heldout=31) == pytest.approx(
+        2.0 * np.median(np.r_[np.full(30, 0.05), loo]), rel=1e-4)
