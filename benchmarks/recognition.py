@@ -446,7 +446,9 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
     figures["viewpoint_error_p90_deg"] = round(float(np.quantile(vp_err, 0.9)), 3)
     figures["keyframes_per_object"] = {n: int(len(o.keyframe_viewpoints)) for n, o in lib.objects.items()}
     figures["likelihood_sigma"] = round(sigma, 4)
-    figures["heldout_distance_median"] = round(float(np.median(lib.heldout_distances())), 4)
+    d_ho = lib.heldout_distances()
+    figures["heldout_views"] = int(d_ho.size)
+    figures["heldout_distance_median"] = round(float(np.median(d_ho)), 4) if d_ho.size else None
     if calibration:
         figures["calibration"] = calibration
     figures["teach_seconds"] = round(teach_s, 1)
