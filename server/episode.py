@@ -103,7 +103,8 @@ class RobotEpisode:
 
     def parts(self) -> dict[str, Any]:
         """centres (N, 3) m, normals (N, 3), reachable (N,) bool (found in the latest
-        observation and pushable within the workspace), clouds: N arrays (M_i, 3)
+        observation and pushable within the workspace), found (N,) bool (found in the latest
+        observation, by a fit or carried with its surface), clouds: N arrays (M_i, 3)
         float32 (at most 300 points each, for display), cameras: the (4, 4) T_robot_camera
         of the last observation's views."""
         t = self.tracker
@@ -119,7 +120,8 @@ class RobotEpisode:
                      for i in range(t.n_parts)]
         self.timings["plan"] = time.perf_counter() - t0
         return {"centres": t.centres.tolist(), "normals": t.normals.tolist(),
-                "reachable": reachable, "clouds": clouds, "cameras": getattr(self, "cameras", [])}
+                "reachable": reachable, "found": (t.last_seen == t.n_steps).tolist(),
+                "clouds": clouds, "cameras": getattr(self, "cameras", [])}
 
     def push(self, part: int, direction: list[float] | None = None) -> dict[str, Any]:
         """Push `part` near its centre along its surface normal reversed (or `direction`),

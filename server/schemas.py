@@ -176,6 +176,7 @@ class PartOut(_Out):
     centre: list[float] | None
     normal: list[float] | None
     reachable: bool
+    found: bool
     born: int
     label: int | str | None
     consensus: int | None

@@ -366,6 +366,7 @@ class Session:
         centres = info.get("centres")
         normals = info.get("normals")
         reachable = info.get("reachable")
+        found = info.get("found")
         b = self.belief if self.belief is not None and self.belief.t == self.n_steps else None
         out = []
         for i in range(self.log.n_parts):
@@ -380,6 +381,7 @@ class Session:
                     "centre": centre,
                     "normal": None if normals is None or i >= len(normals) else [float(x) for x in normals[i]],
                     "reachable": bool(reachable[i]) if reachable is not None and i < len(reachable) else self.source == "robot",
+                    "found": bool(found[i]) if found is not None and i < len(found) else True,
                     "born": int(self.log.born[i]),
                     "label": self.labels.get(i),
                     "consensus": None if b is None or i >= len(b.consensus) else int(b.consensus[i]),
@@ -699,6 +701,10 @@ class Session:
             if not self.log.born_by(self.log.n_steps)[part]:
                 raise Refused(422, f"part {part} is not born yet")
             reach = (self.parts_info or {}).get("reachable")
+            found = (self.parts_info or {}).get("found")
+            if found is not None and part < len(found) and not found[part]:
+                raise Refused(422, f"part {part} was not found in the latest observation: "
+                                   "where it is now is not known")
             if reach is not None and part < len(reach) and not reach[part]:
                 raise Refused(422, f"part {part} is outside the workspace")
             if direction is not None:

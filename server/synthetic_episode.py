@@ -35,6 +35,7 @@ class SyntheticEpisode:
         p_contact: float = 0.1,
         push_seconds: float = 0.0,
         workspace_m: float = 0.5,
+        lose_missed: bool = False,
     ) -> None:
         if n_objects < 1 or parts_per_object < 1 or n_hidden < 0 or points_per_part < 1:
             raise ValueError("synthetic scene needs at least one object with one part")
@@ -45,6 +46,10 @@ class SyntheticEpisode:
         self.p_contact = float(p_contact)
         self.push_seconds = float(push_seconds)
         self.workspace_m = float(workspace_m)
+        # As the pybullet tracker: a part missed in the latest observation is "not found"
+        # (its place unknown) and is not offered for a push until it is seen again.
+        self.lose_missed = bool(lose_missed)
+        self.missed = np.zeros(0, bool)
         scene_rng, self._rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(2)
         )
@@ -103,12 +108,17 @@ class SyntheticEpisode:
         normals = np.where(norm > 1e-9, -normals / np.maximum(norm, 1e-9), np.array([1.0, 0, 0]))
         reachable = np.linalg.norm(c[:, :2], axis=1) <= self.workspace_m
         clouds = [self._clouds[i] + c[i].astype(np.float32) for i in range(n)]
-        return {
+        out = {
             "centres": c.tolist(),
             "normals": normals.tolist(),
             "reachable": reachable.tolist(),
             "clouds": clouds,
         }
+        if self.lose_missed:
+            found = ~np.r_[self.missed, np.zeros(max(0, n - len(self.missed)), bool)][:n]
+            out["found"] = found.tolist()
+            out["reachable"] = (reachable & found).tolist()
+        return out
 
     def push(self, part: int, direction: list[float] | None = None) -> dict[str, Any]:
         """Push `part` by push_m along `direction` (unit, robot frame; default its normal).
@@ -119,6 +129,9 @@ class SyntheticEpisode:
         if not isinstance(part, int | np.integer) or not 0 <= part < n:
             raise ValueError(f"part {part} is not a part of this scene (0..{n - 1})")
         info = self.parts()
+        if not info.get("found", [True] * n)[part]:
+            raise ValueError(f"part {part} was not found in the latest observation; "
+                             "where it is now is not known")
         if not info["reachable"][part]:
             raise ValueError(f"part {part} is outside the workspace")
         d = np.asarray(info["normals"][part] if direction is None else direction, float)
@@ -162,6 +175,7 @@ class SyntheticEpisode:
         observed = np.where(miss, -1, moved).astype(int)
         newly = self.born[:n] == self.n_steps
         observed[newly & (self.n_steps > 0)] = -1  # first seen now: no "before" to compare
+        self.missed = miss & ~newly
         return {
             "action": int(action),
             "observed": observed.tolist(),
@@ -181,9 +195,11 @@ class SyntheticEpisode:
             "born": self.born.tolist(),
             "n_steps": self.n_steps,
             "rng": self._rng.bit_generator.state,
+            "missed": self.missed.tolist(),
         }
 
     def restore_scene(self, state: dict[str, Any]) -> None:
+        self.missed = np.asarray(state.get("missed", []), bool)
         self.obj_position = np.asarray(state["obj_position"], float)
         self.hidden = np.asarray(state["hidden"], bool)
         self.born = np.asarray(state["born"], np.int64)
@@ -208,6 +224,12 @@ def slow_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:
 def narrow_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:
     """A synthetic scene whose workspace (radius 0.24 m) leaves some parts out of reach."""
     return SyntheticEpisode(scene, seed, workspace_m=0.24)
+
+
+def lossy_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:
+    """A synthetic scene whose tracker loses a third of the parts each push, and does not
+    offer a part it did not find in the latest observation (as the pybullet tracker)."""
+    return SyntheticEpisode(scene, seed, p_miss=0.35, lose_missed=True)
 
 
 def dense_episode(scene: str | None = None, seed: int = 0) -> SyntheticEpisode:

@@ -72,7 +72,8 @@ def test_a_part_not_found_now_is_not_pushed(episode: SimEpisode) -> None:
     state = episode.save_scene()
     try:
         t.last_seen[k] = t.n_steps - 1
-        assert not episode.parts()["reachable"][k]
+        info = episode.parts()
+        assert not info["reachable"][k] and not info["found"][k]
         with pytest.raises(ValueError, match="not found in the latest observation"):
             episode.push(k)
         t.last_seen[k] = seen

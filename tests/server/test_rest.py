@@ -175,6 +175,28 @@ def test_push_outside_workspace_is_refused(make_client) -> None:
     assert client.get(f"/api/sessions/{sid}").json()["n_steps"] == 0
 
 
+def test_push_of_a_lost_part_is_refused(make_client) -> None:
+    # A part the tracker did not find in the latest observation: shown as not found, not
+    # proposed, and an override at it is refused without a step.
+    client = make_client(robot="server.synthetic_episode:lossy_episode")
+    sid = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
+    lost: list[int] = []
+    for _ in range(6):
+        _approve(client, sid)
+        parts = client.get(f"/api/sessions/{sid}/parts").json()["parts"]
+        lost = [q["id"] for q in parts if not q["found"]]
+        if lost:
+            break
+    assert lost, "p_miss = 0.35 loses some part within six pushes"
+    assert all(not q["reachable"] for q in parts if not q["found"])
+    n = client.get(f"/api/sessions/{sid}").json()["n_steps"]
+    r = client.post(f"/api/sessions/{sid}/override", json={"part": lost[0]}, headers=AUTH)
+    assert r.status_code == 422 and "not found in the latest observation" in r.json()["detail"]
+    p = _proposal(client, sid)
+    assert p["target"]["part"] not in lost
+    assert client.get(f"/api/sessions/{sid}").json()["n_steps"] == n
+
+
 def test_step_modes(client: TestClient, session_id: str) -> None:
     sid = session_id
     r = client.post(f"/api/sessions/{sid}/step", headers=AUTH)
