@@ -34,6 +34,7 @@ from core.recognition.exploration import ExplorationConfig
 from core.recognition.features import view_features
 from core.recognition.planners import PlannerConfig, PlanningMaps
 from core.recognition.recogniser import Iteration, Recogniser, RecognitionConfig
+from core.recognition.view_sphere import normalize
 from robots.inhand import InHandConfig, InHandRobot, learned_calibration, learned_library
 from robots.recognition_objects import SETS, object_set
 
@@ -175,7 +176,8 @@ class RecognitionEpisode:
         n = min(self.n_display, len(st.log_weights))
         idx = np.argsort(-st.log_weights, kind="stable")[:n]
         w = np.exp(st.log_weights[idx] - st.log_weights[idx].max())
-        return {"viewpoints": st.viewpoints[idx].tolist(), "objects": st.objects[idx].tolist(),
+        # The filter keeps its particles on the unnormalised chart; show the canonical point.
+        return {"viewpoints": normalize(st.viewpoints[idx]).tolist(), "objects": st.objects[idx].tolist(),
                 "weights": (w / w.sum()).tolist()}
 
     def ground_truth(self) -> str:

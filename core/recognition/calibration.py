@@ -58,6 +58,38 @@ def heldout_distances(maps: ViewMaps, views: list[HeldOut]) -> list[np.ndarray]:
     return out
 
 
+def _local_rms(maps: ViewMaps, views: list[HeldOut], dists: list[np.ndarray], k_nearest: int,
+               smoothing_deg: float) -> list[np.ndarray | None]:
+    """Per object the weighted rms held-out distance of its `k_nearest` views nearest each map
+    cell (weights 1 / (angle + smoothing_deg)), (n_el, n_az) float64; None without views."""
+    grid = maps.grid
+    cells = to_unit(grid.centres().reshape(-1, 2))
+    out: list[np.ndarray | None] = []
+    for (vp, _), d in zip(views, dists, strict=True):
+        if d.size == 0:
+            out.append(None)
+            continue
+        kk = min(k_nearest, d.size)
+        chord, idx = cKDTree(to_unit(np.asarray(vp, float).reshape(-1, 2))).query(cells, k=kk)
+        chord = np.asarray(chord).reshape(len(cells), kk)
+        idx = np.asarray(idx).reshape(len(cells), kk)
+        angle = np.degrees(2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0)))
+        w = 1.0 / (angle + smoothing_deg)
+        local = np.sqrt(np.sum(w * d[idx] ** 2, axis=1) / np.sum(w, axis=1))
+        out.append(local.reshape(grid.n_el, grid.n_az))
+    return out
+
+
+def _rms_all(dists: list[np.ndarray]) -> float:
+    every = np.concatenate(dists) if dists else np.zeros(0)
+    if every.size == 0:
+        raise ValueError("no held-out views to calibrate the likelihood scale with")
+    rms_all = float(np.sqrt(np.mean(every**2)))
+    if rms_all <= 0:
+        raise ValueError("held-out views match their maps exactly: nothing to calibrate")
+    return rms_all
+
+
 def scale_map(maps: ViewMaps, views: list[HeldOut], k_nearest: int = 30, smoothing_deg: float = 5.0,
               floor: float = 1.0, cap: float = 4.0, per_object: bool = False) -> np.ndarray:
     """The per-cell likelihood scale (K, n_el, n_az) float32 (see the module notes).
@@ -68,32 +100,36 @@ def scale_map(maps: ViewMaps, views: list[HeldOut], k_nearest: int = 30, smoothi
     if not 0 < floor <= cap or k_nearest < 1 or smoothing_deg <= 0:
         raise ValueError("need 0 < floor <= cap, k_nearest >= 1 and smoothing_deg > 0")
     dists = heldout_distances(maps, views)
-    every = np.concatenate(dists) if dists else np.zeros(0)
-    if every.size == 0:
-        raise ValueError("no held-out views to calibrate the likelihood scale with")
-    rms_all = float(np.sqrt(np.mean(every**2)))
-    if rms_all <= 0:
-        raise ValueError("held-out views match their maps exactly: nothing to calibrate")
-    grid = maps.grid
+    rms_all = _rms_all(dists)
     out = np.full(maps.learned.shape, floor, np.float32)
-    cells = to_unit(grid.centres().reshape(-1, 2))
-    for k, ((vp, _), d) in enumerate(zip(views, dists, strict=True)):
-        if d.size == 0:
-            continue
-        if per_object:
-            out[k] = np.clip(np.sqrt(np.mean(d**2)) / rms_all, floor, cap)
-            continue
-        kk = min(k_nearest, d.size)
-        chord, idx = cKDTree(to_unit(np.asarray(vp, float).reshape(-1, 2))).query(cells, k=kk)
-        chord = np.asarray(chord).reshape(len(cells), kk)
-        idx = np.asarray(idx).reshape(len(cells), kk)
-        angle = np.degrees(2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0)))
-        w = 1.0 / (angle + smoothing_deg)
-        local = np.sqrt(np.sum(w * d[idx] ** 2, axis=1) / np.sum(w, axis=1))
-        out[k] = np.clip(local / rms_all, floor, cap).reshape(grid.n_el, grid.n_az)
+    if per_object:
+        for k, d in enumerate(dists):
+            if d.size:
+                out[k] = np.clip(np.sqrt(np.mean(d**2)) / rms_all, floor, cap)
+        return out
+    for k, local in enumerate(_local_rms(maps, views, dists, k_nearest, smoothing_deg)):
+        if local is not None:
+            out[k] = np.clip(local / rms_all, floor, cap)
     return out
 
 
-def with_scale(maps: ViewMaps, scale: np.ndarray | None) -> ViewMaps:
-    """The same maps with a per-cell likelihood scale (None: without one)."""
-    return ViewMaps(maps.grid, maps.features, maps.learned, scale)
+def error_map(maps: ViewMaps, views: list[HeldOut], k_nearest: int = 30,
+              smoothing_deg: float = 5.0) -> np.ndarray:
+    """The maps' own prediction error: per object and cell the rms distance (feature units)
+    of its nearest held-out views to its map, (K, n_el, n_az) float32, with the same local
+    average as `scale_map` but neither relative nor clipped. Objects without held-out views
+    get the set's overall rms. Used by the variance criterion to discount the part of two
+    maps' difference that their own errors explain (`core.recognition.planners`)."""
+    if k_nearest < 1 or smoothing_deg <= 0:
+        raise ValueError("need k_nearest >= 1 and smoothing_deg > 0")
+    dists = heldout_distances(maps, views)
+    out = np.full(maps.learned.shape, _rms_all(dists), np.float32)
+    for k, local in enumerate(_local_rms(maps, views, dists, k_nearest, smoothing_deg)):
+        if local is not None:
+            out[k] = local
+    return out
+
+
+def with_scale(maps: ViewMaps, scale: np.ndarray | None, error: np.ndarray | None = None) -> ViewMaps:
+    """The same maps with a per-cell likelihood scale and map error (None: without)."""
+    return ViewMaps(maps.grid, maps.features, maps.learned, scale, error)

@@ -98,6 +98,14 @@ class ExplorationConfig:
     about its axis, visual change alone leaves the range without keyframes, and the
     view-estimate map there would be interpolated from views that look different).
     coverage: stop once every candidate has tau >= coverage.
+    fill_gap_deg: then (not in the paper) go on to every point of a `fill_grid` raster of the
+        region that is farther than this from every keyframe, nearest first, until none is
+        or max_frames is reached (0 turns it off). Eq. (8)'s coverage is only checked at the
+        candidates, and the holes between them stayed without keyframes: measured on one cup,
+        the side views at elevation 80-90 and azimuth 180-225 were 12-16 degrees from its
+        nearest keyframe, whose view (from elevation 75, the opening in sight) its map showed
+        there, and the variance criterion kept sending the hand to that spurious difference.
+    fill_grid: (n_el, n_az) of that raster (about 3 degrees, the maps' own cell size).
     """
 
     alpha: float = 0.7
@@ -108,6 +116,8 @@ class ExplorationConfig:
     keyframe_threshold: float = 0.5
     keyframe_gap_deg: float = 8.0
     coverage: float = 0.6
+    fill_gap_deg: float = 8.0
+    fill_grid: tuple[int, int] = (31, 44)
     region: ViewRegion = field(default_factory=lambda: PAPER_REGION)
 
 
@@ -153,29 +163,55 @@ def explore(rng: np.random.Generator, look: LookFn, start_deg: np.ndarray,
     ho_feat: list[np.ndarray] = []
     frames = 1
     since = 0
+
+    def take(vp: np.ndarray) -> np.ndarray:
+        """Look at vp; keep the frame as a keyframe, a held-out view, or neither."""
+        nonlocal last_key, frames, since
+        img, measured = look(vp)
+        frames += 1
+        visited.append(measured)
+        kf = keyframe_feature(img[_inner(img.shape, background)])
+        gap = float(np.min(angle_between(np.asarray(kf_vp), measured)))
+        if np.linalg.norm(kf - last_key) > config.keyframe_threshold or gap > config.keyframe_gap_deg:
+            last_key = kf
+            kf_vp.append(measured)
+            kf_feat.append(view_features(*remove_background(img, rng, background), features))
+        else:
+            since += 1
+            if since % heldout_every == 0:
+                ho_vp.append(measured)
+                ho_feat.append(view_features(*remove_background(img, rng, background), features))
+        return measured
+
     while frames < config.max_frames:
         tau = seen_score(cands, np.asarray(visited), config.fov_deg)
         if np.all(tau >= config.coverage):
             break
         target = next_target(measured, np.asarray(visited), cands, config.alpha, config.fov_deg)
         for vp in path(current, target, config.step_deg):
-            img, measured = look(vp)
-            frames += 1
-            visited.append(measured)
-            kf = keyframe_feature(img[_inner(img.shape, background)])
-            gap = float(np.min(angle_between(np.asarray(kf_vp), measured)))
-            if np.linalg.norm(kf - last_key) > config.keyframe_threshold or gap > config.keyframe_gap_deg:
-                last_key = kf
-                kf_vp.append(measured)
-                kf_feat.append(view_features(*remove_background(img, rng, background), features))
-            else:
-                since += 1
-                if since % heldout_every == 0:
-                    ho_vp.append(measured)
-                    ho_feat.append(view_features(*remove_background(img, rng, background), features))
+            measured = take(vp)
             if frames >= config.max_frames:
                 break
         current = target
+    if config.fill_gap_deg > 0:
+        # Fill the holes between the candidates: the nearest raster point still farther than
+        # fill_gap_deg from every keyframe, until there is none. A point is tried once (a
+        # target the wrist cannot reach closely must not hold the loop).
+        fine = config.region.grid(*config.fill_grid)
+        tried = np.zeros(len(fine), bool)
+        while frames < config.max_frames:
+            gap = np.min(angle_between(fine[:, None, :], np.asarray(kf_vp)[None, :, :]), axis=1)
+            open_ = (gap > config.fill_gap_deg) & ~tried
+            if not open_.any():
+                break
+            cand = np.flatnonzero(open_)
+            i = cand[int(np.argmin(angle_between(fine[cand], current)))]
+            tried[i] = True
+            for vp in path(current, fine[i], config.step_deg):
+                measured = take(vp)
+                if frames >= config.max_frames:
+                    break
+            current = fine[i]
     d = features.size
     return Exploration(np.asarray(kf_vp, float), np.asarray(kf_feat, np.float32),
                        np.asarray(visited, float), np.asarray(ho_vp, float).reshape(-1, 2),

@@ -39,7 +39,7 @@ from typing import Literal
 import numpy as np
 
 from core.recognition.view_map import ViewMaps
-from core.recognition.view_sphere import PAPER_REGION, ViewRegion, normalize
+from core.recognition.view_sphere import PAPER_REGION, ViewRegion
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,8 @@ class FilterState:
     """What the filter carries from one iteration to the next.
 
     objects: (N,) int, the object index pi_i of each particle (grouped by object);
-    viewpoints: (N, 2) degrees (elevation, azimuth); log_weights: (N,) normalised so that
+    viewpoints: (N, 2) degrees (elevation, azimuth) on the unnormalised chart (see `move`;
+    `view_sphere.normalize` gives the canonical point); log_weights: (N,) normalised so that
     logsumexp(log_weights) == 0; t: iterations done (0 after the first view).
     """
 
@@ -387,11 +388,20 @@ def move(rng: np.random.Generator, viewpoints: np.ndarray, action_deg: np.ndarra
          motion_sigma_deg: float) -> np.ndarray:
     """Eq. (11): x_t = x_{t-1} + a_t + N(0, sigma^2 I), on the (elevation, azimuth) chart.
 
-    action_deg: (2,) the commanded viewpoint change (degrees). Crossing a pole is handled by
-    `normalize`.
+    action_deg: (2,) the commanded viewpoint change (degrees). The particles stay on the
+    *unnormalised* chart (the elevation may leave [0, 180]; the azimuth is taken mod 360):
+    a pose hypothesis is the offset between the hand's chart and the object's (the grasp
+    turns the object about the hand's z axis), and Eq. (11) adds the same increment to both.
+    Normalising a particle whose noise took it across the pole (elevation -1 becomes +1 on
+    the opposite azimuth) names the same point on the sphere but a different offset, 180
+    degrees off, and the next large move then takes it to the far side of the sphere: near
+    the pole about half of every object's particles were lost that way, at random, and the
+    objects' masses with them. Map lookups normalise (`MapGrid.cell_index`).
     """
     noise = rng.normal(0.0, motion_sigma_deg, size=viewpoints.shape) if motion_sigma_deg > 0 else 0.0
-    return normalize(viewpoints + np.asarray(action_deg, dtype=float) + noise)
+    v = np.asarray(viewpoints, dtype=float) + np.asarray(action_deg, dtype=float) + noise
+    v[..., 1] = np.mod(v[..., 1], 360.0)
+    return v
 
 
 def step(rng: np.random.Generator, state: FilterState, action_deg: np.ndarray, z: np.ndarray,

@@ -37,6 +37,17 @@ def test_bench_recognition_smoke(tmp_path, capsys) -> None:
     assert all(Path(p).exists() for p in summary["plots"]) and len(summary["plots"]) == 4
     raw = json.loads((out / "results.json").read_text())
     assert len(raw["trials"]["planned"]) == 6
+    # Every run starts from the same wrist joints: random's runs do not depend on which
+    # methods ran before them (the controller's solution depends on where the wrist is).
+    alone = tmp_path / "alone"
+    assert main(["bench", "recognition", "--objects", "cups", "--trials", "1", "--iterations", "2",
+                 "--methods", "random", "--max-frames", "12", "--seed", "1", "--timing-reps", "1",
+                 "--calibration", "cell", "--calibration-views", "3",
+                 "--out", str(alone), "--cache", str(tmp_path / "cache")]) == 0
+    capsys.readouterr()
+    solo = json.loads((alone / "results.json").read_text())["trials"]["random"]
+    assert [r["viewpoints"] for r in solo] == [r["viewpoints"] for r in raw["trials"]["random"]]
+    assert [r["p_true"] for r in solo] == [r["p_true"] for r in raw["trials"]["random"]]
 
 
 def test_bench_recognition_bad_flags(tmp_path, capsys) -> None:

@@ -64,3 +64,31 @@ def test_explore_covers_the_region_and_keeps_keyframes_at_changes() -> None:
     changes = int(np.sum(bands[1:] != bands[:-1]))
     assert len(ex.keyframe_viewpoints) == changes + 1
     assert len(ex.heldout_features) > 0
+
+
+def _plain_look(vp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A frame that never changes: keyframes come from the angular gap rule alone."""
+    img = np.full((48, 48, 3), 80, np.uint8)
+    img[16:32, 16:32] = (200, 120, 60)
+    return img, np.asarray(vp, float)
+
+
+def _largest_hole(cfg: ExplorationConfig, keyframes: np.ndarray) -> float:
+    fine = PAPER_REGION.grid(*cfg.fill_grid)
+    return float(np.max(np.min(angle_between(fine[:, None, :], keyframes[None, :, :]), axis=1)))
+
+
+def test_explore_fills_the_holes_between_the_candidates() -> None:
+    base = dict(candidates=(4, 6), max_frames=3000, keyframe_threshold=1e9, keyframe_gap_deg=8.0)
+    start = np.array([20.0, 160.0])
+    plain = explore(np.random.default_rng(0), _plain_look, start,
+                    ExplorationConfig(fill_gap_deg=0.0, **base), FeatureConfig())
+    cfg = ExplorationConfig(fill_gap_deg=8.0, **base)
+    filled = explore(np.random.default_rng(0), _plain_look, start, cfg, FeatureConfig())
+    # Eq. (8)'s coverage of the candidates alone leaves holes wider than the keyframe gap ...
+    assert _largest_hole(cfg, plain.keyframe_viewpoints) > 10.0
+    # ... the fill phase closes every one of them, and only adds to the keyframes.
+    assert _largest_hole(cfg, filled.keyframe_viewpoints) <= 8.0
+    n = len(plain.keyframe_viewpoints)
+    np.testing.assert_allclose(filled.keyframe_viewpoints[:n], plain.keyframe_viewpoints)
+    assert len(filled.frame_viewpoints) < base["max_frames"]

@@ -8,8 +8,9 @@ import pytest
 from scipy.special import logsumexp
 
 from core.recognition import particle_filter as pf
+from core.recognition import planners
 from core.recognition.view_map import MapGrid, ViewMaps
-from core.recognition.view_sphere import ViewRegion
+from core.recognition.view_sphere import ViewRegion, angle_between
 
 REGION = ViewRegion(30.0, 60.0, 140.0, 270.0)
 GRID = MapGrid(REGION, step_deg=10.0, margin_deg=0.0)
@@ -243,3 +244,26 @@ def test_fast_bootstrap_resampling_equals_the_general_one(case: str) -> None:
             gap = np.log(p2.max()) - np.log(p2[2])
         # Object 2 starts ~25 nats behind: the mass floor pulls it up to 20, without it stays.
         assert gap == pytest.approx(20.0) if mass_floor is not None else gap > 20.0
+
+
+def test_motion_keeps_the_chart_offset_across_the_pole() -> None:
+    """Eq. (11) adds the action on the unnormalised chart: a particle that the noise takes
+    across the pole keeps its azimuth offset, so a later move takes it along with the truth
+    (normalising would put it on the opposite azimuth, 180 degrees off)."""
+    rng = np.random.default_rng(3)
+    truth = np.array([0.5, 200.0])
+    vp = np.repeat(truth[None], 400, axis=0)
+    for _ in range(5):  # five looks into the cup from above, each with motion noise
+        vp = pf.move(rng, vp, np.zeros(2), 3.0)
+    assert np.mean(vp[:, 0] < 0) > 0.3  # many crossed the pole on the chart
+    after = pf.move(rng, vp, np.array([50.0, 0.0]), 0.0)
+    err = angle_between(after, truth + np.array([50.0, 0.0]))
+    assert np.all(err < 25.0) and np.median(err) < 10.0
+    # A particle below the pole is looked up where it is on the sphere.
+    grid = MapGrid(step_deg=3.0)
+    np.testing.assert_array_equal(np.stack(grid.cell_index(np.array([[-1.5, 150.0]]))),
+                                  np.stack(grid.cell_index(np.array([[1.5, 330.0]]))))
+    # The planners move particles the same way.
+    state = pf.FilterState(np.zeros(len(vp), np.int64), vp, np.full(len(vp), -np.log(len(vp))))
+    moved = planners._moved(state, np.arange(len(vp)), truth, np.array([[50.5, 200.0]]))[0]
+    np.testing.assert_allclose(moved, after, atol=1e-9)
