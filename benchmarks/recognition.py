@@ -45,7 +45,7 @@ from tqdm import tqdm
 
 from core.recognition import particle_filter as pf
 from core.recognition.background import remove_background
-from core.recognition.calibration import error_map, heldout_distances, scale_map, with_scale
+from core.recognition.calibration import heldout_distances, scale_map, with_scale
 from core.recognition.exploration import ExplorationConfig
 from core.recognition.features import view_features
 from core.recognition.planners import PlannerConfig, PlanningMaps, _scores
@@ -105,9 +105,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sigma-source", choices=["heldout", "calibration"], default="heldout",
                         help="the held-out views the likelihood scale's quantile is taken of: those "
                              "kept while teaching, or the rendered calibration views")
-    parser.add_argument("--map-error", choices=["on", "off"], default="off",
-                        help="the variance criterion discounts the maps' own prediction error "
-                             "(from the calibration views); needs --calibration other than none")
     parser.add_argument("--planner-temperature", type=float, default=1.0,
                         help="the expected-entropy planner divides the filter's log-likelihood by this")
     parser.add_argument("--timing-reps", type=int, default=200,
@@ -223,8 +220,7 @@ def _timings(maps: ViewMaps, pmaps: PlanningMaps, fcfg: pf.FilterConfig, rng: np
     tile = int(np.ceil(12 / k))
     m12 = ViewMaps(maps.grid, np.concatenate([maps.features] * tile)[:12],
                    np.concatenate([maps.learned] * tile)[:12],
-                   None if maps.scale is None else np.concatenate([maps.scale] * tile)[:12],
-                   None if maps.error is None else np.concatenate([maps.error] * tile)[:12])
+                   None if maps.scale is None else np.concatenate([maps.scale] * tile)[:12])
     cfg = pf.FilterConfig(particles_per_object=75, sigma=fcfg.sigma)
     z = m12.features[0, 10, 60]
     state, _ = pf.init(rng, z, m12, cfg)
@@ -359,15 +355,11 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
         if args.calibration != "none":
             scale = scale_map(maps, views, k_nearest=args.calibration_neighbours, floor=args.calibration_floor, cap=args.calibration_cap,
                               per_object=args.calibration == "object")
-            err = (error_map(maps, views, k_nearest=args.calibration_neighbours)
-                   if args.map_error == "on" else None)
-            maps = with_scale(maps, scale, err)
+            maps = with_scale(maps, scale)
             inside = maps.learned & (scale > 0)
             calibration = {"scale_median": round(float(np.median(scale[inside])), 3),
                            "scale_p90": round(float(np.quantile(scale[inside], 0.9)), 3),
                            "scale_max": round(float(scale.max()), 3)}
-            if err is not None:
-                calibration["map_error_median"] = round(float(np.median(err[inside])), 4)
         calibration.update({"views": int(d_cal.size), "distance_median": round(float(np.median(d_cal)), 4),
                             "seconds": round(time.perf_counter() - t_cal, 1)})
     pmaps = PlanningMaps(maps)
@@ -487,7 +479,6 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
               "calibration_views": args.calibration_views,
               "calibration_neighbours": args.calibration_neighbours, "calibration_floor": args.calibration_floor,
               "calibration_cap": args.calibration_cap, "sigma_source": args.sigma_source,
-              "map_error": args.map_error == "on" and args.calibration != "none",
               "planner": {"grid": [9, 14], "n_heaviest": 300, "alpha": 1.0, "beta": 0.1,
                           "max_levels": {"variance": 3, "entropy": 2}, "entropy_observations": 50},
               "renderer": "pybullet TinyRenderer", "image": [robot_cfg.width, robot_cfg.height],

@@ -113,23 +113,6 @@ def scale_map(maps: ViewMaps, views: list[HeldOut], k_nearest: int = 30, smoothi
     return out
 
 
-def error_map(maps: ViewMaps, views: list[HeldOut], k_nearest: int = 30,
-              smoothing_deg: float = 5.0) -> np.ndarray:
-    """The maps' own prediction error: per object and cell the rms distance (feature units)
-    of its nearest held-out views to its map, (K, n_el, n_az) float32, with the same local
-    average as `scale_map` but neither relative nor clipped. Objects without held-out views
-    get the set's overall rms. Used by the variance criterion to discount the part of two
-    maps' difference that their own errors explain (`core.recognition.planners`)."""
-    if k_nearest < 1 or smoothing_deg <= 0:
-        raise ValueError("need k_nearest >= 1 and smoothing_deg > 0")
-    dists = heldout_distances(maps, views)
-    out = np.full(maps.learned.shape, _rms_all(dists), np.float32)
-    for k, local in enumerate(_local_rms(maps, views, dists, k_nearest, smoothing_deg)):
-        if local is not None:
-            out[k] = local
-    return out
-
-
-def with_scale(maps: ViewMaps, scale: np.ndarray | None, error: np.ndarray | None = None) -> ViewMaps:
-    """The same maps with a per-cell likelihood scale and map error (None: without)."""
-    return ViewMaps(maps.grid, maps.features, maps.learned, scale, error)
+def with_scale(maps: ViewMaps, scale: np.ndarray | None) -> ViewMaps:
+    """The same maps with a per-cell likelihood scale (None: without one)."""
+    return ViewMaps(maps.grid, maps.features, maps.learned, scale)

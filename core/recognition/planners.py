@@ -26,12 +26,6 @@ Departures from the printed equations (the evident intent is implemented):
   weighted mean of the entropies. Observations z_m are the expected views of M particles
   drawn by weight (systematically, so deterministically) after the move, each with
   p(z_m | a) = 1/M as in the paper.
-- With the maps' own prediction error (`ViewMaps.error`, from held-out views; not in the
-  paper) the variance criterion subtracts from each pair of objects' squared difference of
-  mean expected views the part their map errors explain, e_k^2 + e_l^2, clipped at 0: two
-  maps of one object learned from different keyframes differ by that much on average, and
-  without the discount the criterion chased map noise (measured: 0.08-0.10 apart on the
-  plain sides of six identical cups, as large as many marks).
 - With a per-cell likelihood scale on the maps (not in the paper) the expected entropy uses
   the filter's scaled likelihood, and the variance criterion's D is divided by the planning
   particles' mean squared scale at the candidate (spreads in units of the filter's noise).
@@ -69,9 +63,6 @@ class PlannerConfig:
         (a broader likelihood for planning only; 1 = the filter's own). Measured on the
         boxes, 4 and 16 changed nothing while the particle selection was the fault; kept as
         a setting for libraries whose maps are worse than their held-out views suggest.
-    map_error: when the maps carry their own prediction error (`ViewMaps.error`), the
-        variance criterion counts only the part of two objects' mean expected views'
-        difference that exceeds what those errors explain (see `variance_scores`).
     """
 
     criterion: Literal["variance", "entropy", "random"] = "variance"
@@ -85,7 +76,6 @@ class PlannerConfig:
     n_alternatives: int = 5
     between_objects: bool = True
     temperature: float = 1.0
-    map_error: bool = True
 
     def __post_init__(self) -> None:
         if self.criterion not in ("variance", "entropy", "random"):
@@ -251,21 +241,12 @@ def variance_scores(state: FilterState, current_deg: np.ndarray, candidates_deg:
         s_all = 2.0 * wk.sum() * q_k.sum(axis=0) - 2.0 * np.einsum("cp,cp->c", s_tot, s_tot)
         return _per_noise(config.alpha * (s_all - s_same) + config.beta * s_same, w, scale, n, c)
     # Between objects: the weighted spread of the objects' mean expected features m_k,
-    # sum_kl W_k W_l ||m_k - m_l||^2, from m_k = S_k / W_k (K is small: pairs are cheap).
-    has = np.flatnonzero(wk > 0)
-    m = s_k[has] / wk[has, None, None]  # (K', C, P)
-    msq = np.einsum("kcp,kcp->kc", m, m)
-    d2 = np.maximum(msq[:, None, :] + msq[None, :, :] - 2.0 * np.einsum("kcp,lcp->klc", m, m), 0.0)
-    err = pmaps.maps.error_at(rows.ravel()) if config.map_error else None
-    if err is not None:
-        # Two maps of one and the same object differ by their own errors: E||m_k - m_l||^2
-        # = e_k^2 + e_l^2 (independent errors), with e^2 the particles' weighted mean squared
-        # held-out distance at their cells. Only the excess is evidence the view can give;
-        # where the maps are poor (the region's edges, a badly learned patch of one object)
-        # a large spread is mostly their noise, and the filter could not use it.
-        e2 = (wo @ (err * err).reshape(n, c))[has] / wk[has, None]  # (K', C)
-        d2 = np.maximum(d2 - e2[:, None, :] - e2[None, :, :], 0.0)
-    between = np.einsum("k,l,klc->c", wk[has], wk[has], d2)
+    # sum_kl W_k W_l ||m_k - m_l||^2 = 2 (sum W)(sum W ||m||^2) - 2 ||sum W m||^2, and
+    # W_k ||m_k||^2 = ||S_k||^2 / W_k, sum W m = sum S.
+    has = wk > 0
+    wmsq = np.einsum("kcp,kcp->c", s_k[has], s_k[has] / wk[has, None, None])
+    s_tot = s_k.sum(axis=0)
+    between = 2.0 * wk.sum() * wmsq - 2.0 * np.einsum("cp,cp->c", s_tot, s_tot)
     return _per_noise(config.alpha * between + config.beta * s_same, w, scale, n, c)
 
 

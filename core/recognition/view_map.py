@@ -113,18 +113,14 @@ class ViewMaps:
 
     features: (K, n_el, n_az, D) float32; learned: (K, n_el, n_az) bool; scale: optional
     (K, n_el, n_az) float32 per-cell likelihood scale (a multiplier of the filter's sigma,
-    see `core.recognition.calibration`; None means 1 everywhere); error: optional
-    (K, n_el, n_az) float32 root-mean-square distance (feature units) of held-out views to
-    the map near each cell, the map's own prediction error (used by the variance planner;
-    None: unknown). The arrays must not be changed after construction: flat views and
-    squared norms are cached for fast lookups.
+    see `core.recognition.calibration`; None means 1 everywhere). The arrays must not be
+    changed after construction: flat views and squared norms are cached for fast lookups.
     """
 
     grid: MapGrid
     features: np.ndarray
     learned: np.ndarray
     scale: np.ndarray | None = None
-    error: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.features.ndim != 4 or self.learned.shape != self.features.shape[:3]:
@@ -135,10 +131,6 @@ class ViewMaps:
             self.scale = np.asarray(self.scale, np.float32)
             if self.scale.shape != self.learned.shape or not np.all(self.scale > 0):
                 raise ValueError("a likelihood scale map must be positive and (K, n_el, n_az)")
-        if self.error is not None:
-            self.error = np.asarray(self.error, np.float32)
-            if self.error.shape != self.learned.shape or not np.all(self.error >= 0):
-                raise ValueError("a map error must be non-negative and (K, n_el, n_az)")
         self._flat: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
@@ -180,9 +172,3 @@ class ViewMaps:
         if self.scale is None:
             return None
         return self.scale.reshape(-1)[rows].astype(np.float64)
-
-    def error_at(self, rows: np.ndarray) -> np.ndarray | None:
-        """The maps' own rms prediction error at flat rows (N,) float64, or None without one."""
-        if self.error is None:
-            return None
-        return self.error.reshape(-1)[rows].astype(np.float64)
