@@ -2,7 +2,8 @@
 (van Hoof et al. 2014, Sec. IV-D, Figs. 14-16).
 
 sigma and v are learned by maximising the marginal likelihood on `--train-scenes` separate
-labelled scenes (their first observation). Then, with and without the clue:
+labelled scenes (their first observation); with `--clue shape` the per-object clue
+(`core.segmentation.gibbs.ShapePrior`: each object its own covariance) is learned instead. Then, with and without the clue:
 (a) `--random-scenes` scenes of a cluster of four, random pushes, both models on the same
     logs (curves `random/blind`, `random/visual`);
 (b) `--mi-trials` trials of a cluster of three and one isolated object, pushes chosen by
@@ -25,8 +26,8 @@ from tqdm import tqdm
 from benchmarks.report import curve, plot_curves, summary
 from benchmarks.worlds import calibrate_rates, choose, make_world
 from core.segmentation.api import quality
-from core.segmentation.gibbs import GibbsConfig, VisualPrior, sample_posterior
-from core.segmentation.visual import centred_xy, learn_prior, save_prior
+from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior, sample_posterior
+from core.segmentation.visual import centred_xy, learn_prior, learn_shape_prior, save_prior
 
 MODELS = ("blind", "visual")
 ISOLATED = 3  # object 3 of cluster3_isolated1 stands apart
@@ -41,11 +42,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration-scenes", type=int, default=5)
     parser.add_argument("--samples", type=int, default=200)
     parser.add_argument("--world", choices=["sim", "synthetic"], default="sim")
+    parser.add_argument("--clue", choices=["compact", "shape"], default="compact",
+                        help="compact: the paper's one sigma for all objects; shape: each "
+                             "object its own covariance (normal-inverse-Wishart)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("bench-out/visual"))
 
 
-def learn(kind: str, n: int, seed_seq: np.random.SeedSequence, bar: tqdm) -> VisualPrior:
+def learn(kind: str, n: int, seed_seq: np.random.SeedSequence, bar: tqdm,
+          clue: str = "compact") -> VisualPrior | ShapePrior:
     scenes = []
     for ss in seed_seq.spawn(n):
         world = make_world(kind, "cluster4", ss)
@@ -55,7 +60,7 @@ def learn(kind: str, n: int, seed_seq: np.random.SeedSequence, bar: tqdm) -> Vis
         finally:
             world.close()
         bar.update(1)
-    return learn_prior(scenes)
+    return learn_prior(scenes) if clue == "compact" else learn_shape_prior(scenes)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -63,13 +68,19 @@ def run(args: argparse.Namespace) -> dict:
            args.samples) < 1 or min(args.random_pushes, args.mi_pushes) < 0:
         raise ValueError("scene and trial counts and samples must be >= 1, pushes >= 0")
     started = time.perf_counter()
+    clue = getattr(args, "clue", "compact")
     train_ss, cal_ss, rand_ss, mi_ss = np.random.SeedSequence(args.seed).spawn(4)
     with tqdm(total=args.train_scenes + args.calibration_scenes, desc="learning",
               unit="scene") as bar:
-        prior = learn(args.world, args.train_scenes, train_ss, bar)
+        prior = learn(args.world, args.train_scenes, train_ss, bar, clue)
         rates = calibrate_rates(args.world, args.calibration_scenes, 15, cal_ss, bar)
     args.out.mkdir(parents=True, exist_ok=True)
-    save_prior(prior, args.out / "visual_prior.json", scenes=args.train_scenes, world=args.world)
+    if isinstance(prior, VisualPrior):
+        save_prior(prior, args.out / "visual_prior.json", scenes=args.train_scenes,
+                   world=args.world)
+        learned = {"sigma_m2": prior.sigma, "v_m2": prior.v}
+    else:
+        learned = {"shape_k0": prior.k0, "shape_nu0": prior.nu0, "shape_psi_m2": prior.psi}
     config = GibbsConfig(n_samples=args.samples, fixed_rates=rates)
     visual_of = {"blind": None, "visual": prior}
 
@@ -125,7 +136,7 @@ def run(args: argparse.Namespace) -> dict:
     curves.update({f"mi/{m}/on_isolated": curve(iso[m]) for m in MODELS})
     blind, vis = np.array(curves["random/blind"]["mean"]), np.array(curves["random/visual"]["mean"])
     figures = {
-        "sigma_m2": prior.sigma, "v_m2": prior.v, "train_scenes": args.train_scenes,
+        **learned, "clue": clue, "train_scenes": args.train_scenes,
         "random/quality_before_push/blind": float(blind[0]),
         "random/quality_before_push/visual": float(vis[0]),
         "random/visual_at_or_above_blind_every_push": bool(np.all(vis >= blind - 1e-9)),
@@ -148,7 +159,7 @@ def run(args: argparse.Namespace) -> dict:
                     ylabel="share on the isolated object", ylim=(0, 1.02),
                     title="pushes at the isolated object (Fig. 16)"),
     ]
-    cfg = {"world": args.world, "seed": args.seed, "train_scenes": args.train_scenes,
+    cfg = {"world": args.world, "clue": clue, "seed": args.seed, "train_scenes": args.train_scenes,
            "random_scenes": args.random_scenes, "random_pushes": args.random_pushes,
            "mi_trials": args.mi_trials, "mi_pushes": args.mi_pushes, "samples": args.samples,
            "calibration_scenes": args.calibration_scenes, "J": 100, "K": 100, "alpha": 1.0}

@@ -23,3 +23,15 @@ def test_segmentation_bench_smoke(tmp_path, capsys):
 def test_bench_bad_flag_is_exit_2(tmp_path, capsys):
     assert main(["bench", "segmentation", "--scenes", "x"]) == 2
     assert capsys.readouterr().err.startswith("nudge: error:")
+
+
+def test_visual_bench_with_the_shape_clue_smoke(tmp_path, capsys):
+    code = main(["bench", "visual", "--world", "synthetic", "--clue", "shape",
+                 "--train-scenes", "3", "--random-scenes", "1", "--random-pushes", "2",
+                 "--mi-trials", "1", "--mi-pushes", "1", "--calibration-scenes", "1",
+                 "--samples", "30", "--out", str(tmp_path)])
+    res = json.loads(capsys.readouterr().out)
+    assert code == 0 and res["config"]["clue"] == "shape"
+    f = res["figures"]
+    assert f["shape_k0"] > 0 and f["shape_nu0"] > 1 and f["shape_psi_m2"] > 0
+    assert len(res["curves"]["random/visual"]["mean"]) == 3

@@ -72,11 +72,35 @@ def _f(n1, n0, k, fixed, logr, log1mr, lg):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _vis(n, sx, sy, sxx, vis_s, vis_v):
-    """log marginal of n planar positions (sums sx, sy, sum of squares sxx) under
-    x ~ N(phi, s I), phi ~ N(0, v I), phi integrated out (Sec. III-D)."""
+def _vis(n, sx, sy, sxx, sdd, sxy, mode, vp):
+    """log marginal of n planar positions: sums sx, sy, sxx = sum(x^2 + y^2),
+    sdd = sum(x^2 - y^2), sxy = sum(x y).
+
+    mode 1 (Sec. III-D): x ~ N(phi, s I), phi ~ N(0, v I), phi integrated out; vp = (s, v, -).
+    mode 2 (shape): x ~ N(phi, Sigma) with (phi, Sigma) normal-inverse-Wishart, phi | Sigma ~
+    N(0, Sigma / k0), Sigma ~ IW(psi I, nu0), both integrated out; vp = (k0, nu0, psi)."""
     if n == 0:
         return 0.0
+    if mode == 2:
+        k0 = vp[0]
+        nu0 = vp[1]
+        psi = vp[2]
+        kn = k0 + n
+        nun = nu0 + n
+        qxx = 0.5 * (sxx + sdd)
+        qyy = 0.5 * (sxx - sdd)
+        a = psi + qxx - sx * sx / kn
+        b = sxy - sx * sy / kn
+        c = psi + qyy - sy * sy / kn
+        return (
+            -n * math.log(math.pi)
+            + math.lgamma(0.5 * nun) + math.lgamma(0.5 * nun - 0.5)
+            - math.lgamma(0.5 * nu0) - math.lgamma(0.5 * nu0 - 0.5)
+            + nu0 * math.log(psi) - 0.5 * nun * math.log(a * c - b * b)
+            + math.log(k0) - math.log(kn)
+        )
+    vis_s = vp[0]
+    vis_v = vp[1]
     a = vis_s + n * vis_v
     return (
         -n * math.log(2.0 * math.pi * vis_s)
@@ -86,8 +110,8 @@ def _vis(n, sx, sy, sxx, vis_s, vis_v):
 
 
 @njit(cache=True, nogil=True)
-def log_joint(labels, size, counts, sx, sy, sxx, sn, n_active, alpha, fixed, logr, log1mr, lg,
-              use_vis, vis_s, vis_v):
+def log_joint(labels, size, counts, sx, sy, sxx, sq, sn, n_active, alpha, fixed, logr, log1mr,
+              lg, use_vis, vp):
     """log p(s, m, o | a) (+ log p(D_vis | s)) of the current state, up to no constant."""
     total = 0.0
     for k in range(4):
@@ -98,14 +122,14 @@ def log_joint(labels, size, counts, sx, sy, sxx, sn, n_active, alpha, fixed, log
             n_obj += 1
             total += math.lgamma(size[k])
             if use_vis:
-                total += _vis(sn[k], sx[k], sy[k], sxx[k], vis_s, vis_v)
+                total += _vis(sn[k], sx[k], sy[k], sxx[k], sq[k, 0], sq[k, 1], use_vis, vp)
     total += n_obj * math.log(alpha) + math.lgamma(alpha) - math.lgamma(alpha + n_active)
     return total
 
 
 @njit(cache=True, nogil=True)
 def init_state(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx, sy, sxx,
-               sn, free):
+               sq, sn, free):
     """Build the sufficient statistics for `labels` (slot indices) and movement rows M.
 
     Returns the number of free slots (their indices are at the start of `free`).
@@ -120,6 +144,7 @@ def init_state(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts
     sx[:] = 0.0
     sy[:] = 0.0
     sxx[:] = 0.0
+    sq[:, :] = 0.0
     sn[:] = 0.0
     for i in range(n):
         k = labels[i]
@@ -135,6 +160,8 @@ def init_state(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts
         sx[k] += xy[i, 0]
         sy[k] += xy[i, 1]
         sxx[k] += xy[i, 0] * xy[i, 0] + xy[i, 1] * xy[i, 1]
+        sq[k, 0] += xy[i, 0] * xy[i, 0] - xy[i, 1] * xy[i, 1]
+        sq[k, 1] += xy[i, 0] * xy[i, 1]
         sn[k] += xy[i, 2]
         for w in range(w_words):
             m = M[k, w]
@@ -196,9 +223,9 @@ def _draw_row(out, a_i, valid, t_steps, counts, fixed, rates, rng):
 
 
 @njit(cache=True, nogil=True)
-def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx, sy, sxx, sn, free,
-          n_free, aux, logw, cand, alpha, n_aux, fixed, rates, logr, log1mr, lg, use_vis, vis_s,
-          vis_v, rng):
+def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx, sy, sxx, sq, sn,
+          free, n_free, aux, logw, cand, alpha, n_aux, fixed, rates, logr, log1mr, lg, use_vis,
+          vp, rng):
     """One Gibbs sweep: every part's object (Neal's algorithm 8 with `n_aux` auxiliary
     movement rows for a new object), then every movement bit m[k, t]. Returns n_free.
 
@@ -241,10 +268,14 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
         xi = xy[i, 0]
         yi = xy[i, 1]
         qi = xi * xi + yi * yi
+        di = xi * xi - yi * yi
+        ci = xi * yi
         wi = xy[i, 2]
         sx[k0] -= xi
         sy[k0] -= yi
         sxx[k0] -= qi
+        sq[k0, 0] -= di
+        sq[k0, 1] -= ci
         sn[k0] -= wi
         was_alone = size[k0] == 0
         if was_alone:
@@ -257,6 +288,8 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
             sx[k0] = 0.0
             sy[k0] = 0.0
             sxx[k0] = 0.0
+            sq[k0, 0] = 0.0
+            sq[k0, 1] = 0.0
             sn[k0] = 0.0
             free[n_free] = k0
             n_free += 1
@@ -265,7 +298,7 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
             counts[NP1], counts[NP0], 1, fixed, logr, log1mr, lg
         )
         n_cand = 0
-        vis_i = _vis(wi, xi, yi, qi, vis_s, vis_v) if use_vis else 0.0
+        vis_i = _vis(wi, xi, yi, qi, di, ci, use_vis, vp) if use_vis else 0.0
         for k in range(n_slots):
             if size[k] == 0:
                 continue
@@ -290,8 +323,9 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
             lw += _f(counts[M1] + b1, counts[M0] + b0, 2, fixed, logr, log1mr, lg)
             lw += _f(counts[NM1] + c1, counts[NM0] + c0, 3, fixed, logr, log1mr, lg)
             if use_vis:
-                lw += _vis(sn[k] + wi, sx[k] + xi, sy[k] + yi, sxx[k] + qi, vis_s, vis_v)
-                lw -= _vis(sn[k], sx[k], sy[k], sxx[k], vis_s, vis_v)
+                lw += _vis(sn[k] + wi, sx[k] + xi, sy[k] + yi, sxx[k] + qi, sq[k, 0] + di,
+                           sq[k, 1] + ci, use_vis, vp)
+                lw -= _vis(sn[k], sx[k], sy[k], sxx[k], sq[k, 0], sq[k, 1], use_vis, vp)
             logw[n_cand] = lw
             cand[n_cand] = k
             n_cand += 1
@@ -371,6 +405,8 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
         sx[k] += xi
         sy[k] += yi
         sxx[k] += qi
+        sq[k, 0] += di
+        sq[k, 1] += ci
         sn[k] += wi
         labels[i] = k
     # --- movement bits
@@ -428,8 +464,8 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
 
 
 @njit(cache=True, nogil=True)
-def run_chain(labels, O1, O0, A, obs, valid, xy, M, alpha, n_aux, fixed, rates, use_vis, vis_s,
-              vis_v, rng, n_sweeps, record_from, record_every, out_labels, out_counts, trace):
+def run_chain(labels, O1, O0, A, obs, valid, xy, M, alpha, n_aux, fixed, rates, use_vis, vp,
+              rng, n_sweeps, record_from, record_every, out_labels, out_counts, trace):
     """Run `n_sweeps` sweeps from the state (labels, M); record the state after sweep s when
     s >= record_from and (s - record_from) % record_every == record_every - 1 (as many as fit in
     out_labels), and the log joint after every sweep into `trace`. Returns the records made."""
@@ -444,6 +480,7 @@ def run_chain(labels, O1, O0, A, obs, valid, xy, M, alpha, n_aux, fixed, rates, 
     sx = np.zeros(n_slots)
     sy = np.zeros(n_slots)
     sxx = np.zeros(n_slots)
+    sq = np.zeros((n_slots, 2))
     sn = np.zeros(n_slots)
     free = np.zeros(n_slots + 1, np.int64)
     aux = np.zeros((max(n_aux, 1), w_words), np.uint64)
@@ -456,14 +493,14 @@ def run_chain(labels, O1, O0, A, obs, valid, xy, M, alpha, n_aux, fixed, rates, 
     logr = np.log(rates)
     log1mr = np.log1p(-rates)
     n_free = init_state(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
-                        sy, sxx, sn, free)
+                        sy, sxx, sq, sn, free)
     n_rec = 0
     for s in range(n_sweeps):
         n_free = sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx, sy,
-                       sxx, sn, free, n_free, aux, logw, cand, alpha, n_aux, fixed, rates, logr,
-                       log1mr, lg, use_vis, vis_s, vis_v, rng)
-        trace[s] = log_joint(labels, size, counts, sx, sy, sxx, sn, n, alpha, fixed, logr, log1mr,
-                             lg, use_vis, vis_s, vis_v)
+                       sxx, sq, sn, free, n_free, aux, logw, cand, alpha, n_aux, fixed, rates,
+                       logr, log1mr, lg, use_vis, vp, rng)
+        trace[s] = log_joint(labels, size, counts, sx, sy, sxx, sq, sn, n, alpha, fixed, logr,
+                             log1mr, lg, use_vis, vp)
         if (s >= record_from and (s - record_from) % record_every == record_every - 1
                 and n_rec < out_labels.shape[0]):
             out_labels[n_rec, :] = labels

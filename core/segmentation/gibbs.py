@@ -47,6 +47,25 @@ class VisualPrior:
 
 
 @dataclass(frozen=True)
+class ShapePrior:
+    """Spatial compactness with each object's own spread and shape (not in the paper): part
+    positions of object k are N(phi_k, Sigma_k), phi_k | Sigma_k ~ N(0, Sigma_k / k0),
+    Sigma_k ~ inverse-Wishart(psi I, nu0), both integrated out (normal-inverse-Wishart).
+    One sigma for every object (`VisualPrior`) fits a tin and a long box alike badly and
+    pays for splitting the long one; here a long object's parts may lie along a line.
+    `psi` in square metres; nu0 > 1."""
+
+    k0: float
+    nu0: float
+    psi: float
+
+    def __post_init__(self) -> None:
+        if not (self.k0 > 0 and self.nu0 > 1 and self.psi > 0
+                and all(np.isfinite([self.k0, self.nu0, self.psi]))):
+            raise ValueError("shape prior needs k0 > 0, nu0 > 1 and psi > 0, all finite")
+
+
+@dataclass(frozen=True)
 class GibbsConfig:
     """Settings of the sampler.
 
@@ -199,9 +218,10 @@ def sample_posterior(
     log: InteractionLog,
     config: GibbsConfig,
     rng: np.random.Generator,
-    visual: VisualPrior | None = None,
+    visual: VisualPrior | ShapePrior | None = None,
 ) -> Posterior:
-    """Draw `config.n_samples` samples of the segmentation posterior given the log."""
+    """Draw `config.n_samples` samples of the segmentation posterior given the log (with the
+    spatial clue `visual`: the paper's `VisualPrior` or the per-object `ShapePrior`)."""
     t0 = time.perf_counter()
     packed = pack(log)
     n_act = len(packed.index)
@@ -210,10 +230,13 @@ def sample_posterior(
     active[packed.index] = True
     if visual is not None:
         xy = np.ascontiguousarray(spatial_features(log, packed.index), dtype=np.float64)
-        vis_s, vis_v = float(visual.sigma), float(visual.v)
+        if isinstance(visual, ShapePrior):
+            vis_mode, vp = 2, np.array([visual.k0, visual.nu0, visual.psi], float)
+        else:
+            vis_mode, vp = 1, np.array([visual.sigma, visual.v, 0.0], float)
     else:
         xy = np.zeros((n_act, 3))
-        vis_s, vis_v = 1.0, 1.0
+        vis_mode, vp = 0, np.ones(3)
     fixed = config.fixed_rates is not None
     rates = config.fixed_rates.as_array() if fixed else np.full(4, 0.5)
     per_chain = -(-config.n_samples // config.n_chains)
@@ -234,8 +257,8 @@ def sample_posterior(
             if n_act and n_sweeps:
                 got = _kernels.run_chain(
                     labels, packed.O1, packed.O0, packed.A, packed.obs, packed.valid, xy, M,
-                    float(config.alpha), int(config.n_aux), fixed, rates, visual is not None,
-                    vis_s, vis_v, state, n_sweeps, 0, every, out_l, out_c, trace,
+                    float(config.alpha), int(config.n_aux), fixed, rates, vis_mode,
+                    vp, state, n_sweeps, 0, every, out_l, out_c, trace,
                 )
                 out_l, out_c = out_l[:got], out_c[:got]
             chain_trace.append(trace)

@@ -13,6 +13,11 @@ paper writes N(phi, sigma I), which makes sigma a variance. Learning maximises t
 marginal likelihood over labelled scenes in (log sigma, log v) with L-BFGS and the analytic
 gradient. Another feature (e.g. colour) is another term of this shape: a per-object log
 marginal over sufficient statistics, added to the Gibbs conditionals.
+
+Not in the paper: the shape clue (`ShapePrior`, `shape_log_marginal`, `learn_shape_prior`)
+gives each object its own covariance under a normal-inverse-Wishart prior, integrated out in
+closed form, so that the parts of a long object may lie along a line. One sigma for every
+object pays for cutting a long object into two compact ones.
 """
 
 from __future__ import annotations
@@ -24,8 +29,9 @@ from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize
+from scipy.special import multigammaln
 
-from core.segmentation.gibbs import VisualPrior
+from core.segmentation.gibbs import ShapePrior, VisualPrior
 from core.segmentation.interaction_log import InteractionLog
 
 
@@ -95,6 +101,60 @@ def learn_prior(scenes: Sequence[tuple[np.ndarray, Sequence[object | None]]]) ->
     return VisualPrior(sigma=float(sigma), v=float(v))
 
 
+# ---- the per-object shape clue (normal-inverse-Wishart; not in the paper) ----------------
+
+
+def shape_log_marginal(xy: np.ndarray, prior: ShapePrior) -> float:
+    """log p(positions (n, 2) of one object | k0, nu0, psi), its mean and covariance
+    integrated out (normal-inverse-Wishart, mean 0). With S the sum and Q the sum of outer
+    products, Psi_n = psi I + Q - S S^T / (k0 + n), nu_n = nu0 + n:
+
+        log p = -n log pi + log G2(nu_n / 2) - log G2(nu0 / 2) + nu0 log psi
+                - (nu_n / 2) log det Psi_n + log k0 - log(k0 + n)
+
+    (G2 the bivariate gamma function); the compiled sampler uses the same expression."""
+    x = np.asarray(xy, float).reshape(-1, 2)
+    n = len(x)
+    if n == 0:
+        return 0.0
+    k0, nu0, psi = prior.k0, prior.nu0, prior.psi
+    kn, nun = k0 + n, nu0 + n
+    sv = x.sum(axis=0)
+    psin = psi * np.eye(2) + x.T @ x - np.outer(sv, sv) / kn
+    return float(-n * np.log(np.pi) + multigammaln(nun / 2, 2) - multigammaln(nu0 / 2, 2)
+                 + nu0 * np.log(psi) - nun / 2 * np.linalg.slogdet(psin)[1]
+                 + np.log(k0) - np.log(kn))
+
+
+def learn_shape_prior(scenes: Sequence[tuple[np.ndarray, Sequence[object | None]]]
+                      ) -> ShapePrior:
+    """k0, nu0, psi maximising the marginal likelihood of labelled scenes (as `learn_prior`).
+
+    Three parameters (log k0, log(nu0 - 1), log psi) by L-BFGS with a finite-difference
+    gradient: the objective is smooth, cheap and low-dimensional."""
+    objects = []
+    for xy, labels in scenes:
+        xy = np.asarray(xy, float)
+        groups: dict[object, list[int]] = {}
+        for i, lab in enumerate(labels):
+            if lab is not None:
+                groups.setdefault(lab, []).append(i)
+        objects += [xy[idx] for idx in groups.values()]
+    if not objects or sum(len(o) for o in objects) < 2:
+        raise ValueError("learning the shape prior needs at least one labelled scene with parts")
+    spread = max(float(np.mean([np.mean(o * o) for o in objects])), 1e-6)
+
+    def f(theta: np.ndarray) -> float:
+        prior = ShapePrior(float(np.exp(theta[0])), 1.0 + float(np.exp(theta[1])),
+                           float(np.exp(theta[2])))
+        return -sum(shape_log_marginal(o, prior) for o in objects)
+
+    x0 = np.array([np.log(0.3), np.log(2.0), np.log(2 * spread)])
+    res = minimize(f, x0, method="L-BFGS-B", bounds=[(-12.0, 6.0), (-8.0, 6.0), (-20.0, 3.0)])
+    return ShapePrior(float(np.exp(res.x[0])), 1.0 + float(np.exp(res.x[1])),
+                      float(np.exp(res.x[2])))
+
+
 def centred_xy(positions: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """(N, 2) table-plane coordinates centred on the (masked) scene."""
     xy = np.asarray(positions, float)[:, :2]
@@ -133,10 +193,15 @@ def builtin_prior(n_scenes: int = 20, seed: int = 0) -> VisualPrior:
     return learn_prior(scenes)
 
 
-def learn_prior_from_logs(logs: Sequence[InteractionLog]) -> tuple[VisualPrior, int]:
-    """Learn sigma, v from the labelled parts of interaction logs (e.g. the operators' ground
+def learn_prior_from_logs(logs: Sequence[InteractionLog], kind: str = "compact"
+                          ) -> tuple[VisualPrior | ShapePrior, int]:
+    """Learn the clue (kind "compact": sigma, v of Sec. III-D; "shape": the per-object
+    `ShapePrior`) from the labelled parts of interaction logs (e.g. the operators' ground
     truth of earlier sessions), those that existed before the first push. Logs without
-    positions or with fewer than two such labelled parts are left out. Returns the prior and the number of scenes used; ValueError if none."""
+    positions or with fewer than two such labelled parts are left out. Returns the prior and
+    the number of scenes used; ValueError if none or for an unknown kind."""
+    if kind not in ("compact", "shape"):
+        raise ValueError(f"unknown spatial clue {kind!r}: compact or shape")
     scenes = []
     for log in logs:
         if log.positions is None or log.ground_truth is None:
@@ -150,4 +215,4 @@ def learn_prior_from_logs(logs: Sequence[InteractionLog]) -> tuple[VisualPrior, 
         scenes.append((centred_xy(log.positions, labelled), labels))
     if not scenes:
         raise ValueError("no labelled scene with part positions to learn the visual prior from")
-    return learn_prior(scenes), len(scenes)
+    return (learn_prior(scenes) if kind == "compact" else learn_shape_prior(scenes)), len(scenes)

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from core.segmentation.exact import exact_pair_probabilities
-from core.segmentation.gibbs import GibbsConfig, VisualPrior, sample_posterior
+from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior, sample_posterior
 from core.segmentation.interaction_log import InteractionLog
 from core.segmentation.movement import Rates
-from core.segmentation.visual import log_marginal, object_stats
+from core.segmentation.visual import log_marginal, object_stats, shape_log_marginal
 
 N = None  # JSON null: not seen
 
@@ -70,6 +70,27 @@ def test_visual_likelihood_matches_enumeration():
     assert np.abs(post.coassignment() - exact).max() < 0.025
     # and the clue matters here: without it the answer is measurably different
     assert np.abs(exact - exact_pair_probabilities(log)).max() > 0.1
+
+
+def test_shape_clue_in_the_sampler_matches_enumeration():
+    # Two long objects side by side: the compact clue would cut each in two; the shape clue,
+    # in the sampler, gives exactly the enumerated posterior.
+    positions = [[0.0, 0.0, 0.02], [0.1, 0.0, 0.02], [0.2, 0.0, 0.02],
+                 [0.0, 0.06, 0.02], [0.2, 0.06, 0.02]]
+    log = make_log(5, [(0, [1, N, 1, 0, N]), (3, [0, 0, N, 1, 1])], positions=positions)
+    prior = ShapePrior(k0=0.2, nu0=3.0, psi=1e-3)
+    xy = np.array(positions)[:, :2]
+    xy = xy - xy.mean(axis=0)
+
+    def vis(labels):
+        labels = np.asarray(labels)
+        return sum(shape_log_marginal(xy[labels == k], prior) for k in np.unique(labels))
+
+    exact = exact_pair_probabilities(log, visual_log_lik=vis)
+    post = sample_posterior(log, GibbsConfig(n_samples=20000), np.random.default_rng(5),
+                            visual=prior)
+    assert np.abs(post.coassignment() - exact).max() < 0.025
+    assert np.abs(exact - exact_pair_probabilities(log)).max() > 0.05
 
 
 def test_same_seed_same_samples():

@@ -1,18 +1,23 @@
 """The spatial likelihood: closed form against numerical integration, learning recovers truth."""
 
 import numpy as np
+import pytest
 from scipy import integrate
 from scipy.optimize import approx_fprime
-from scipy.stats import norm
+from scipy.special import gammaln
+from scipy.stats import invwishart, norm
 
+from core.segmentation.gibbs import ShapePrior
 from core.segmentation.visual import (
     _objective,
     builtin_prior,
     learn_prior,
+    learn_shape_prior,
     load_prior,
     log_marginal,
     object_stats,
     save_prior,
+    shape_log_marginal,
 )
 
 
@@ -107,3 +112,54 @@ def test_with_the_clue_mi_prefers_the_ambiguous_cluster():
     blind = sample_posterior(log, config, rng)
     mi_blind = mutual_information(blind, np.arange(8), rng, n_obs=400, n_seg=400)
     assert mi_blind[6:].mean() > mi[6:].mean()
+
+
+# ---- the per-object shape clue (normal-inverse-Wishart) ---------------------------------
+
+
+def _student_t_logpdf(x, mu, scale, df):
+    """Bivariate Student-t log density (location mu, scale matrix, df)."""
+    d = 2
+    diff = x - mu
+    maha = diff @ np.linalg.solve(scale, diff)
+    return (gammaln((df + d) / 2) - gammaln(df / 2) - d / 2 * np.log(df * np.pi)
+            - 0.5 * np.linalg.slogdet(scale)[1] - (df + d) / 2 * np.log1p(maha / df))
+
+
+def test_shape_marginal_is_the_chain_of_its_predictives():
+    # The closed form against an independent route: p(x_1..x_n) = prod p(x_i | x_<i), each
+    # a Student-t from the updated normal-inverse-Wishart.
+    rng = np.random.default_rng(4)
+    xy = rng.normal(0, 0.05, (6, 2)) * [1.0, 0.3]
+    prior = ShapePrior(k0=0.2, nu0=3.5, psi=2e-3)
+    total = 0.0
+    for i in range(len(xy)):
+        seen = xy[:i]
+        n = len(seen)
+        kn, nun = prior.k0 + n, prior.nu0 + n
+        s = seen.sum(axis=0)
+        psin = prior.psi * np.eye(2) + seen.T @ seen - np.outer(s, s) / kn
+        mu = s / kn
+        df = nun - 1
+        total += _student_t_logpdf(xy[i], mu, psin * (kn + 1) / (kn * df), df)
+    assert np.isclose(shape_log_marginal(xy, prior), total, rtol=1e-9)
+
+
+def test_shape_learning_recovers_the_generating_values():
+    rng = np.random.default_rng(6)
+    k0, nu0, psi = 0.3, 6.0, 4e-3
+    scenes = []
+    for _ in range(80):
+        labels = np.repeat(np.arange(4), 8)
+        xy = np.zeros((32, 2))
+        for k in range(4):
+            cov = invwishart.rvs(df=nu0, scale=psi * np.eye(2), random_state=rng)
+            mu = rng.multivariate_normal(np.zeros(2), cov / k0)
+            xy[labels == k] = rng.multivariate_normal(mu, cov, 8)
+        scenes.append((xy, labels.tolist()))
+    got = learn_shape_prior(scenes)
+    assert abs(np.log(got.k0 / k0)) < 0.3
+    assert abs(np.log(got.nu0 / nu0)) < 0.3
+    assert abs(np.log(got.psi / psi)) < 0.3
+    with pytest.raises(ValueError):
+        ShapePrior(k0=0.3, nu0=1.0, psi=1e-3)
