@@ -52,7 +52,10 @@ def _add_segment(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=int, default=400, help="posterior samples (gibbs)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--visual", action="store_true", help="multiply in the spatial likelihood")
-    p.add_argument("--prior", default=None, help="visual prior JSON (sigma, v)")
+    p.add_argument("--prior", default=None, help="visual prior JSON (sigma, v; or a shape prior)")
+    p.add_argument("--clue", choices=["compact", "shape"], default=None,
+                   help="with --visual and no --prior: the paper's clue (compact, default) or "
+                        "each object its own covariance (shape)")
 
 
 def _add_reperceive(sub: argparse._SubParsersAction) -> None:

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from core.segmentation.api import segment
-from core.segmentation.gibbs import GibbsConfig
+from core.segmentation.gibbs import GibbsConfig, ShapePrior
 from core.segmentation.interaction_log import InteractionLog
 
 
@@ -22,6 +22,9 @@ def run_segment(args: argparse.Namespace) -> dict[str, Any]:
             raise ValueError(f"--prior needs --method gibbs and --visual, not {args.method}")
     if args.prior is not None and not args.visual:
         raise ValueError("--prior is only used with --visual")
+    clue = getattr(args, "clue", None)
+    if clue is not None and not args.visual:
+        raise ValueError("--clue is only used with --visual")
     if args.samples < 1:
         raise ValueError("--samples must be at least 1")
     visual = None
@@ -30,7 +33,13 @@ def run_segment(args: argparse.Namespace) -> dict[str, Any]:
 
         if log.positions is None:
             raise ValueError(f"{args.log}: --visual needs part positions in the log")
-        visual = load_prior(args.prior) if args.prior else builtin_prior()
+        if args.prior:
+            visual = load_prior(args.prior)
+            kind = "shape" if isinstance(visual, ShapePrior) else "compact"
+            if clue is not None and clue != kind:
+                raise ValueError(f"{args.prior} holds the {kind} clue, not --clue {clue}")
+        else:
+            visual = builtin_prior(clue=clue or "compact")
     config = GibbsConfig(n_samples=args.samples)
     res = segment(log, args.method, rng=np.random.default_rng(args.seed), config=config,
                   visual=visual)

@@ -73,12 +73,31 @@ def test_visual_with_builtin_and_saved_prior(tmp_path, capsys):
     assert json.loads(out)["consensus"] == [0, 0, 1, 1]
 
 
+def test_visual_with_the_shape_clue(tmp_path, capsys):
+    from core.segmentation.gibbs import ShapePrior
+    from core.segmentation.visual import load_prior, save_prior
+
+    code, out, err = run(tmp_path, capsys, LOG, "--visual", "--clue", "shape", "--samples", "200")
+    assert code == 0, err
+    prior = tmp_path / "shape.json"
+    save_prior(ShapePrior(k0=0.2, nu0=4.0, psi=2e-4), prior)
+    assert load_prior(prior) == ShapePrior(k0=0.2, nu0=4.0, psi=2e-4)
+    code, out, err = run(tmp_path, capsys, LOG, "--visual", "--prior", str(prior))
+    assert code == 0, err
+    assert json.loads(out)["consensus"] == [0, 0, 1, 1]
+    # a shape prior file with --clue compact is a contradiction
+    code, out, err = run(tmp_path, capsys, LOG, "--visual", "--prior", str(prior), "--clue",
+                         "compact")
+    assert code == 2 and "shape clue" in err and out == ""
+
+
 @pytest.mark.parametrize("log, flags, words", [
     ("{not json", [], "not valid JSON"),
     ({**LOG, "format": "other"}, [], "unknown log format"),
     ({**LOG, "n_parts": 5}, [], "list of 5 values"),
     ({**LOG, "steps": [{"action": 9, "observed": [1, 1, 0, 0]}]}, [], "action 9"),
     (LOG, ["--method", "pairwise", "--visual"], "--visual"),
+    (LOG, ["--clue", "shape"], "--clue"),
     (LOG, ["--samples", "0"], "--samples"),
     (LOG, ["--method", "nope"], "invalid choice"),
     ({k: v for k, v in LOG.items() if k != "positions"}, ["--visual"], "positions"),

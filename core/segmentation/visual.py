@@ -162,12 +162,18 @@ def centred_xy(positions: np.ndarray, mask: np.ndarray | None = None) -> np.ndar
     return xy - xy[keep].mean(axis=0) if keep.any() else xy
 
 
-def save_prior(prior: VisualPrior, path: str | Path, **info: object) -> None:
-    Path(path).write_text(json.dumps({"format": "nudge.visual-prior/1", "sigma": prior.sigma,
-                                      "v": prior.v, **info}))
+def save_prior(prior: VisualPrior | ShapePrior, path: str | Path, **info: object) -> None:
+    """Write a prior file: {"format": "nudge.visual-prior/1", "sigma", "v"} for the paper's
+    clue, with "clue": "shape" and "k0", "nu0", "psi" for the shape clue."""
+    if isinstance(prior, ShapePrior):
+        body: dict[str, object] = {"clue": "shape", "k0": prior.k0, "nu0": prior.nu0,
+                                   "psi": prior.psi}
+    else:
+        body = {"sigma": prior.sigma, "v": prior.v}
+    Path(path).write_text(json.dumps({"format": "nudge.visual-prior/1", **body, **info}))
 
 
-def load_prior(path: str | Path) -> VisualPrior:
+def load_prior(path: str | Path) -> VisualPrior | ShapePrior:
     """Read a prior file; ValueError (one line) if malformed."""
     try:
         obj = json.loads(Path(path).read_text(encoding="utf-8"))
@@ -175,22 +181,34 @@ def load_prior(path: str | Path) -> VisualPrior:
         raise ValueError(f"{path}: not valid JSON ({exc.msg})") from None
     if not isinstance(obj, dict) or obj.get("format") != "nudge.visual-prior/1":
         raise ValueError(f"{path}: not a visual prior (format nudge.visual-prior/1)")
+    clue = obj.get("clue", "compact")
+    if clue == "shape":
+        try:
+            return ShapePrior(k0=float(obj["k0"]), nu0=float(obj["nu0"]), psi=float(obj["psi"]))
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"{path}: a shape prior needs k0 > 0, nu0 > 1 and psi > 0") from None
+    if clue != "compact":
+        raise ValueError(f"{path}: unknown clue {clue!r} (compact or shape)")
     try:
         return VisualPrior(sigma=float(obj["sigma"]), v=float(obj["v"]))
     except (KeyError, TypeError, ValueError):
         raise ValueError(f"{path}: sigma and v must be positive numbers") from None
 
 
-def builtin_prior(n_scenes: int = 20, seed: int = 0) -> VisualPrior:
-    """The prior learned on `n_scenes` labelled synthetic scenes (`synthetic.py`, four objects
-    in one cluster), deterministic given the seed."""
+def builtin_prior(n_scenes: int = 20, seed: int = 0, clue: str = "compact"
+                  ) -> VisualPrior | ShapePrior:
+    """The prior (the paper's clue, or with `clue="shape"` the shape clue) learned on
+    `n_scenes` labelled synthetic scenes (`synthetic.py`, four objects in one cluster),
+    deterministic given the seed."""
     from core.segmentation.synthetic import SyntheticConfig, SyntheticScene
 
+    if clue not in ("compact", "shape"):
+        raise ValueError(f"unknown spatial clue {clue!r}: compact or shape")
     scenes = []
     for ss in np.random.SeedSequence(seed).spawn(n_scenes):
         scene = SyntheticScene(SyntheticConfig(), np.random.default_rng(ss))
         scenes.append((centred_xy(scene.first_seen), scene.ground_truth))
-    return learn_prior(scenes)
+    return learn_prior(scenes) if clue == "compact" else learn_shape_prior(scenes)
 
 
 def learn_prior_from_logs(logs: Sequence[InteractionLog], kind: str = "compact"
