@@ -16,6 +16,10 @@ Departures from the printed text (the evident intent is implemented):
 - The text marks a keyframe when the feature distance "drops below" a threshold; a keyframe
   is meant to capture visual change, so here it is kept when the distance *exceeds* it. A
   frame far (in angle) from every keyframe is kept as well (see `keyframe_gap_deg`).
+- Not in the paper: once Eq. (8)'s coverage of the candidate raster is reached, exploration
+  goes on to every point of a fine (~3 degree) raster still farther than `fill_gap_deg` from
+  every keyframe (`ExplorationConfig.fill_gap_deg`): coverage checked at the candidates
+  alone left holes between them, and the map there showed a view from 12-16 degrees away.
 """
 
 from __future__ import annotations
