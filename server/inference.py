@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.segmentation.gibbs import GibbsConfig, VisualPrior, sample_posterior
+from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior, sample_posterior
 from core.segmentation.interaction_log import InteractionLog
 
 STREAM_POSTERIOR, STREAM_MI = 0, 1
@@ -53,7 +53,7 @@ def belief(
     seed: int,
     samples: int,
     candidates: list[int] | None,
-    visual: VisualPrior | None = None,
+    visual: VisualPrior | ShapePrior | None = None,
 ) -> Belief:
     """Posterior after the whole log, and (if `candidates`) the parts ranked by the mutual
     information between their push's outcome and the segmentation (the paper's Eq. 3);
@@ -90,7 +90,7 @@ def belief(
 
 
 def prefix_coassignment(log: InteractionLog, seed: int, samples: int, t: int,
-                        visual: VisualPrior | None = None) -> tuple[np.ndarray, float]:
+                        visual: VisualPrior | ShapePrior | None = None) -> tuple[np.ndarray, float]:
     """(N, N) coassignment and mean uncertainty of the posterior after the first t actions."""
     prefix = log.prefix(t)
     post = sample_posterior(prefix, gibbs_config(samples), stream(seed, STREAM_POSTERIOR, t),

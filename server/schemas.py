@@ -95,14 +95,26 @@ class Message(_Out):
 
 
 class VisualPriorOut(_Out):
-    """A visual prior learned from labelled sessions (Sec. III-D): part positions of an object
-    are N(phi, sigma I) on the table plane, phi ~ N(0, v I); sigma and v are variances."""
+    """A visual prior learned from labelled sessions. The paper's clue (Sec. III-D, `clue`
+    "compact"): part positions of an object are N(phi, sigma I) on the table plane,
+    phi ~ N(0, v I); sigma and v are variances. The shape clue ("shape", not in the paper):
+    each object its own covariance Sigma ~ inverse-Wishart(psi I, nu0), phi ~ N(0, Sigma/k0)."""
 
-    sigma: float = Field(description="spread of an object's parts, m^2")
-    v: float = Field(description="spread of objects on the table, m^2")
+    clue: Literal["compact", "shape"] = "compact"
+    sigma: float | None = Field(None, description="spread of an object's parts, m^2 (compact)")
+    v: float | None = Field(None, description="spread of objects on the table, m^2 (compact)")
+    k0: float | None = Field(None, description="shape: how tightly objects keep to the centre")
+    nu0: float | None = Field(None, description="shape: degrees of freedom of the covariance")
+    psi: float | None = Field(None, description="shape: scale of the covariance, m^2")
     scenes: int = Field(description="labelled scenes it was learned from")
     sessions: list[str] = Field(default_factory=list, description="those sessions' ids")
     at: float = Field(description="when it was learned, seconds since the epoch")
+
+
+class LearnPriorIn(_In):
+    """Which clue to learn: the paper's ("compact", default) or each object its own shape."""
+
+    clue: Literal["compact", "shape"] = "compact"
 
 
 class VisualPriorState(_Out):

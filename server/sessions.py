@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from core.segmentation.gibbs import VisualPrior
+from core.segmentation.gibbs import ShapePrior, VisualPrior
 from core.segmentation.interaction_log import UNSEEN, InteractionLog
 from server import inference
 from server.db import SessionRow, Store
@@ -326,12 +326,16 @@ class Session:
             "visual_prior": self.visual_info,
         }
 
-    def visual_prior(self, log_: InteractionLog) -> VisualPrior | None:
+    def visual_prior(self, log_: InteractionLog) -> VisualPrior | ShapePrior | None:
         """The spatial clue for this session's sampler: its prior, if it has one and the log
-        has part positions."""
-        if self.visual_info is None or log_.positions is None:
+        has part positions (records learned before the shape clue are the paper's)."""
+        info = self.visual_info
+        if info is None or log_.positions is None:
             return None
-        return VisualPrior(sigma=float(self.visual_info["sigma"]), v=float(self.visual_info["v"]))
+        if info.get("clue") == "shape":
+            return ShapePrior(k0=float(info["k0"]), nu0=float(info["nu0"]),
+                              psi=float(info["psi"]))
+        return VisualPrior(sigma=float(info["sigma"]), v=float(info["v"]))
 
     def labels_list(self) -> list[Any] | None:
         if not self.labels or self.log is None:
@@ -1134,11 +1138,11 @@ class SessionManager:
             self.sessions[s.id] = s
             s.start()
 
-    async def learn_visual_prior(self) -> dict[str, Any]:
-        """Learn sigma, v of the spatial clue from the operators' labels of every segmentation
-        session (the paper's Sec. III-D: maximum marginal likelihood on segmented scenes); the
-        sessions made from now on use it. Refused (409) when no session has two labelled
-        parts with positions."""
+    async def learn_visual_prior(self, clue: str = "compact") -> dict[str, Any]:
+        """Learn the spatial clue (sigma, v of the paper's Sec. III-D, or with clue "shape" the
+        per-object shape clue) from the operators' labels of every segmentation session by
+        maximum marginal likelihood; the sessions made from now on use it. Refused (409) when
+        no session has two labelled parts with positions."""
         from core.segmentation.visual import learn_prior_from_logs
 
         logs, ids = [], []
@@ -1147,11 +1151,13 @@ class SessionManager:
                 logs.append(s.log.with_ground_truth(s.labels_list()))
                 ids.append(s.id)
         try:
-            prior, used = await asyncio.to_thread(learn_prior_from_logs, logs)
+            prior, used = await asyncio.to_thread(learn_prior_from_logs, logs, clue)
         except ValueError as exc:
             raise Refused(409, f"{exc}: label at least two parts of a session first") from None
-        record = {"sigma": prior.sigma, "v": prior.v, "scenes": used, "sessions": ids,
-                  "at": time.time()}
+        params = ({"clue": "shape", "k0": prior.k0, "nu0": prior.nu0, "psi": prior.psi}
+                  if isinstance(prior, ShapePrior) else
+                  {"clue": "compact", "sigma": prior.sigma, "v": prior.v})
+        record = {**params, "scenes": used, "sessions": ids, "at": time.time()}
         await asyncio.to_thread(self.store.add_visual_prior, record)
         self.visual_prior = record
         return record

@@ -166,9 +166,13 @@ function onEvent(msg) {
 }
 
 function describePrior(p) {
-  // sigma and v are variances (m^2); shown as standard deviations in cm, which people read
+  // variances (m^2) are shown as standard deviations in cm too, which people read
   const cm = (x) => (100 * Math.sqrt(x)).toFixed(1);
-  return `sigma ${p.sigma.toExponential(2)} m² (${cm(p.sigma)} cm), v ${p.v.toExponential(2)} m² (${cm(p.v)} cm), from ${p.scenes} scene${p.scenes === 1 ? "" : "s"}`;
+  const from = `from ${p.scenes} scene${p.scenes === 1 ? "" : "s"}`;
+  if (p.clue === "shape") {
+    return `shape clue: k0 ${p.k0.toFixed(3)}, nu0 ${p.nu0.toFixed(2)}, psi ${p.psi.toExponential(2)} m² (${cm(p.psi)} cm), ${from}`;
+  }
+  return `sigma ${p.sigma.toExponential(2)} m² (${cm(p.sigma)} cm), v ${p.v.toExponential(2)} m² (${cm(p.v)} cm), ${from}`;
 }
 
 function renderPrior(prior) {
@@ -180,7 +184,7 @@ async function loadPrior() {
 }
 
 async function learnPrior() {
-  renderPrior((await api("POST", "/api/visual-prior/learn")).prior);
+  renderPrior((await api("POST", "/api/visual-prior/learn", { clue: $("prior-clue").value })).prior);
 }
 
 function renderSession(s) {

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from server.deps import ManagerDep, Operator
-from server.schemas import VisualPriorState
+from server.schemas import LearnPriorIn, VisualPriorState
 
 router = APIRouter(tags=["visual prior"])
 
@@ -17,7 +17,9 @@ async def get_visual_prior(manager: ManagerDep) -> dict:
 
 
 @router.post("/api/visual-prior/learn", response_model=VisualPriorState, dependencies=[Operator])
-async def learn_visual_prior(manager: ManagerDep) -> dict:
-    """Learn sigma and v by maximum marginal likelihood from every segmentation session with
-    at least two labelled parts; sessions made from now on use it. 409 when none has labels."""
-    return {"prior": await manager.learn_visual_prior()}
+async def learn_visual_prior(manager: ManagerDep, body: LearnPriorIn | None = None) -> dict:
+    """Learn the clue (sigma and v; with {"clue": "shape"} the per-object shape clue) by
+    maximum marginal likelihood from every segmentation session with at least two labelled
+    parts; sessions made from now on use it. 409 when none has labels."""
+    clue = body.clue if body is not None else "compact"
+    return {"prior": await manager.learn_visual_prior(clue)}

@@ -87,3 +87,31 @@ def test_the_clue_raises_quality_before_any_push(make_client: Callable[..., Test
         client.post(f"/api/sessions/{sid}/ground-truth/from-scene", headers=AUTH)
         fm[name] = client.get(f"/api/sessions/{sid}/quality").json()["fowlkes_mallows"][0]
     assert fm["seeing"] > fm["blind"]
+
+
+def test_learn_the_shape_clue(make_client: Callable[..., TestClient]) -> None:
+    client = make_client()
+    train = [_new_session(client, seed) for seed in (11, 12)]
+    for sid in train:
+        client.post(f"/api/sessions/{sid}/ground-truth/from-scene", headers=AUTH)
+    for bad in ({"clue": "colour"}, {"clue": 3}, {"clue": "shape", "extra": 1}):
+        r = client.post("/api/visual-prior/learn", json=bad, headers=AUTH)
+        assert r.status_code == 422, (bad, r.text)
+    assert client.get("/api/visual-prior").json() == {"prior": None}
+    r = client.post("/api/visual-prior/learn", json={"clue": "shape"}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    prior = r.json()["prior"]
+    assert prior["clue"] == "shape" and prior["sigma"] is None
+    assert prior["k0"] > 0 and prior["nu0"] > 1 and prior["psi"] > 0
+    logs = [InteractionLog.from_json(client.get(f"/api/sessions/{s}/log").json()) for s in train]
+    direct, _ = learn_prior_from_logs(logs, "shape")
+    assert np.isclose(direct.psi, prior["psi"]) and np.isclose(direct.nu0, prior["nu0"])
+    # a new session samples with it: its belief is computed and scored
+    new = _new_session(client, 21)
+    assert client.get(f"/api/sessions/{new}").json()["visual_prior"] == prior
+    client.post(f"/api/sessions/{new}/ground-truth/from-scene", headers=AUTH)
+    q = client.get(f"/api/sessions/{new}/quality").json()["fowlkes_mallows"]
+    assert q[0] is not None and 0.0 <= q[0] <= 1.0
+    # the paper's clue again, without a body
+    r = client.post("/api/visual-prior/learn", headers=AUTH)
+    assert r.status_code == 200 and r.json()["prior"]["clue"] == "compact"

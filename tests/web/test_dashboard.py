@@ -118,6 +118,15 @@ def test_dashboard_end_to_end(server: str) -> None:
             )
             prior = httpx.get(f"{server}/api/visual-prior").json()["prior"]
             assert prior["scenes"] == 1 and prior["sessions"] == [sid]
+            assert prior["clue"] == "compact"
+            # and the shape clue, chosen on the page
+            page.select_option("#prior-clue", "shape")
+            page.click("#learn-prior")
+            page.wait_for_function(
+                "document.getElementById('visual-prior').textContent.startsWith('shape clue')",
+                timeout=30_000,
+            )
+            assert httpx.get(f"{server}/api/visual-prior").json()["prior"]["clue"] == "shape"
 
             # the big Stop latches
             page.click("#stop")
