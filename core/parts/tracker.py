@@ -98,13 +98,10 @@ class TrackerConfig:
             else it is rejected (the part is not seen). 0 turns the check off. At 0.4,
             on `nudge bench pipeline` (15 scenes): drift > 3 cm of the parts found at the
             end 6.4% -> 4.7%, false movement 1.5% -> 1.1%, losses 3.8% -> 3.4%.
-        still_check: a part found at the previous observation and not by any fit now is
-            seen still (0) when its surface is where it was: at least `still_share` of its
-            previous points have a current point within `still_distance` whose colour
-            differs by at most `still_colour` (mean absolute RGB difference, 0-255).
-        icp_refine: refine each accepted fit by a few ICP steps of the part's kept surface on
-            the current cloud, kept if that surface is then there (`still_check`'s test).
-            Measured on 4 scenes it did not lower the drift of found parts; off by default.
+        still_check: a part no fit found now is seen still (0) when its kept surface is
+            where it was: at least `still_share` of its points have a current point within
+            `still_distance` whose colour differs by at most `still_colour` (mean absolute
+            RGB difference, 0-255); else it is looked for where nearby fits say it went.
     """
 
     radius: float = 0.06
@@ -134,7 +131,6 @@ class TrackerConfig:
     still_distance: float = 0.006
     still_share: float = 0.8
     still_colour: float = 40.0
-    icp_refine: bool = False
 
     def __post_init__(self) -> None:
         if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
@@ -221,7 +217,6 @@ class PartTracker:
         # The previous observation's key points and their surface segments (segment fits).
         self._prev_kps: Keypoints | None = None
         self._prev_kp_seg = np.zeros(0, np.int64)
-        self._cloud_now: Cloud | None = None  # the cloud being tracked into
 
     @property
     def n_parts(self) -> int:
@@ -275,7 +270,6 @@ class PartTracker:
         cfg = self.config
         cloud, seg, kps, kp_seg = self._perceive(views)
         self._tree = cKDTree(cloud.points) if len(cloud) else None
-        self._cloud_now = cloud
         n_old = self.n_parts
         if pushed and n_old:
             self.n_steps += 1
@@ -373,7 +367,6 @@ class PartTracker:
         self.last_seen[i] = self.n_steps
         # The part is carried along by the least-squares fit on the inliers (steadier than a
         # 3-point sample; the moved/still decision above is the paper's).
-        R_ls, t_ls = self._refine(i, R_ls, t_ls)
         self._carry(i, R_ls, t_ls)
         moves[i] = (R_ls, t_ls)
         confirmed[i] = True
@@ -430,9 +423,8 @@ class PartTracker:
                 observed[i] = 1 if disp[i] > cfg.move_threshold else 0
                 n_match[i], n_inl[i] = len(pairs), fit.n_inliers
                 self.last_seen[i] = self.n_steps
-                R_i, t_i = self._refine(int(i), R_ls, t_ls)
-                self._carry(int(i), R_i, t_i)
-                moves[int(i)] = (R_i, t_i)
+                self._carry(int(i), R_ls, t_ls)
+                moves[int(i)] = (R_ls, t_ls)
                 confirmed[i] = True
         return unfound
 
@@ -489,15 +481,6 @@ class PartTracker:
             dR, dt = fit_rigid(q[ok], cloud.points[k[ok]])
             R, t = dR @ R, dR @ t + dt
         return R, t
-
-    def _refine(self, i: int, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Part i's accepted fit refined by ICP of its kept surface (`icp_refine`)."""
-        cloud = self._cloud_now
-        pts, rgb = self.part_surface[i]
-        if not self.config.icp_refine or cloud is None or len(pts) < 10:
-            return R, t
-        R2, t2 = self._icp(cloud, pts, R, t, gate=0.01, steps=3)
-        return (R2, t2) if self._surface_there(cloud, pts @ R2.T + t2, rgb) else (R, t)
 
     def _surface_refind(self, cloud: Cloud, confirmed: np.ndarray, observed: np.ndarray,
                         disp: np.ndarray, moves: dict[int, tuple[np.ndarray, np.ndarray]]

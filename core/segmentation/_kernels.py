@@ -111,7 +111,7 @@ def _vis(n, sx, sy, sxx, sdd, sxy, mode, vp):
 
 @njit(cache=True, nogil=True)
 def log_joint(labels, size, counts, sx, sy, sxx, sq, sn, n_active, alpha, fixed, logr, log1mr,
-              lg, use_vis, vp):
+              lg, vis_mode, vp):
     """log p(s, m, o | a) (+ log p(D_vis | s)) of the current state, up to no constant."""
     total = 0.0
     for k in range(4):
@@ -121,8 +121,8 @@ def log_joint(labels, size, counts, sx, sy, sxx, sq, sn, n_active, alpha, fixed,
         if size[k] > 0:
             n_obj += 1
             total += math.lgamma(size[k])
-            if use_vis:
-                total += _vis(sn[k], sx[k], sy[k], sxx[k], sq[k, 0], sq[k, 1], use_vis, vp)
+            if vis_mode:
+                total += _vis(sn[k], sx[k], sy[k], sxx[k], sq[k, 0], sq[k, 1], vis_mode, vp)
     total += n_obj * math.log(alpha) + math.lgamma(alpha) - math.lgamma(alpha + n_active)
     return total
 
@@ -224,7 +224,7 @@ def _draw_row(out, a_i, valid, t_steps, counts, fixed, rates, rng):
 
 @njit(cache=True, nogil=True)
 def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx, sy, sxx, sq, sn,
-          free, n_free, aux, logw, cand, alpha, n_aux, fixed, rates, logr, log1mr, lg, use_vis,
+          free, n_free, aux, logw, cand, alpha, n_aux, fixed, rates, logr, log1mr, lg, vis_mode,
           vp, rng):
     """One Gibbs sweep: every part's object (Neal's algorithm 8 with `n_aux` auxiliary
     movement rows for a new object), then every movement bit m[k, t]. Returns n_free.
@@ -298,7 +298,7 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
             counts[NP1], counts[NP0], 1, fixed, logr, log1mr, lg
         )
         n_cand = 0
-        vis_i = _vis(wi, xi, yi, qi, di, ci, use_vis, vp) if use_vis else 0.0
+        vis_i = _vis(wi, xi, yi, qi, di, ci, vis_mode, vp) if vis_mode else 0.0
         for k in range(n_slots):
             if size[k] == 0:
                 continue
@@ -322,10 +322,10 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
             lw += _f(counts[NP1] - a1, counts[NP0] - a0, 1, fixed, logr, log1mr, lg)
             lw += _f(counts[M1] + b1, counts[M0] + b0, 2, fixed, logr, log1mr, lg)
             lw += _f(counts[NM1] + c1, counts[NM0] + c0, 3, fixed, logr, log1mr, lg)
-            if use_vis:
+            if vis_mode:
                 lw += _vis(sn[k] + wi, sx[k] + xi, sy[k] + yi, sxx[k] + qi, sq[k, 0] + di,
-                           sq[k, 1] + ci, use_vis, vp)
-                lw -= _vis(sn[k], sx[k], sy[k], sxx[k], sq[k, 0], sq[k, 1], use_vis, vp)
+                           sq[k, 1] + ci, vis_mode, vp)
+                lw -= _vis(sn[k], sx[k], sy[k], sxx[k], sq[k, 0], sq[k, 1], vis_mode, vp)
             logw[n_cand] = lw
             cand[n_cand] = k
             n_cand += 1
@@ -464,7 +464,7 @@ def sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx,
 
 
 @njit(cache=True, nogil=True)
-def run_chain(labels, O1, O0, A, obs, valid, xy, M, alpha, n_aux, fixed, rates, use_vis, vp,
+def run_chain(labels, O1, O0, A, obs, valid, xy, M, alpha, n_aux, fixed, rates, vis_mode, vp,
               rng, n_sweeps, record_from, record_every, out_labels, out_counts, trace):
     """Run `n_sweeps` sweeps from the state (labels, M); record the state after sweep s when
     s >= record_from and (s - record_from) % record_every == record_every - 1 (as many as fit in
@@ -498,9 +498,9 @@ def run_chain(labels, O1, O0, A, obs, valid, xy, M, alpha, n_aux, fixed, rates, 
     for s in range(n_sweeps):
         n_free = sweep(labels, O1, O0, A, obs, valid, xy, M, P, size, cnt1, cnt0, counts, sx, sy,
                        sxx, sq, sn, free, n_free, aux, logw, cand, alpha, n_aux, fixed, rates,
-                       logr, log1mr, lg, use_vis, vp, rng)
+                       logr, log1mr, lg, vis_mode, vp, rng)
         trace[s] = log_joint(labels, size, counts, sx, sy, sxx, sq, sn, n, alpha, fixed, logr,
-                             log1mr, lg, use_vis, vp)
+                             log1mr, lg, vis_mode, vp)
         if (s >= record_from and (s - record_from) % record_every == record_every - 1
                 and n_rec < out_labels.shape[0]):
             out_labels[n_rec, :] = labels

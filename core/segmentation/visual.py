@@ -44,18 +44,22 @@ class ObjectStats:
     q: float  # Q_x + Q_y
 
 
-def object_stats(xy: np.ndarray, labels: Sequence[object | None]) -> list[ObjectStats]:
-    """Per labelled object, the statistics of its parts' (x, y) (already centred), (N, 2)."""
+def object_positions(xy: np.ndarray, labels: Sequence[object | None]) -> list[np.ndarray]:
+    """Per labelled object, its parts' (x, y) rows of `xy` (N, 2); None = unlabelled."""
     xy = np.asarray(xy, dtype=float)
     groups: dict[object, list[int]] = {}
     for i, lab in enumerate(labels):
         if lab is not None:
             groups.setdefault(lab, []).append(i)
+    return [xy[idx] for idx in groups.values()]
+
+
+def object_stats(xy: np.ndarray, labels: Sequence[object | None]) -> list[ObjectStats]:
+    """Per labelled object, the statistics of its parts' (x, y) (already centred), (N, 2)."""
     out = []
-    for idx in groups.values():
-        p = xy[idx]
+    for p in object_positions(xy, labels):
         s = p.sum(axis=0)
-        out.append(ObjectStats(len(idx), float(s @ s), float((p * p).sum())))
+        out.append(ObjectStats(len(p), float(s @ s), float((p * p).sum())))
     return out
 
 
@@ -132,14 +136,7 @@ def learn_shape_prior(scenes: Sequence[tuple[np.ndarray, Sequence[object | None]
 
     Three parameters (log k0, log(nu0 - 1), log psi) by L-BFGS with a finite-difference
     gradient: the objective is smooth, cheap and low-dimensional."""
-    objects = []
-    for xy, labels in scenes:
-        xy = np.asarray(xy, float)
-        groups: dict[object, list[int]] = {}
-        for i, lab in enumerate(labels):
-            if lab is not None:
-                groups.setdefault(lab, []).append(i)
-        objects += [xy[idx] for idx in groups.values()]
+    objects = [p for xy, labels in scenes for p in object_positions(xy, labels)]
     if not objects or sum(len(o) for o in objects) < 2:
         raise ValueError("learning the shape prior needs at least one labelled scene with parts")
     spread = max(float(np.mean([np.mean(o * o) for o in objects])), 1e-6)
