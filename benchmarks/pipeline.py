@@ -211,7 +211,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 continue
             gt = ep.ground_truth()
             prov = {"code_version": version, "seed": scene_seed, "scene": args.scene,
-                    "settings": {"part_radius": args.radius, "movement_threshold": 0.03,
+                    "settings": {"part_radius": args.radius,
+                                 "movement_threshold": tracker_cfg.move_threshold,
+                                 "movement_rotation_deg": tracker_cfg.move_rotation,
                                  "samples": args.samples, "segments": not args.plain,
                                  "camera": [ep.robot.config.camera.width,
                                             ep.robot.config.camera.height],

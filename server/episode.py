@@ -26,7 +26,7 @@ import numpy as np
 from core.parts.cloud import View
 from core.parts.push_planning import PushPlan, obstacle_tree, plan_push
 from core.parts.tracker import PartTracker, StepResult, TrackerConfig
-from core.parts.truth import anchor_points, part_links, true_positions
+from core.parts.truth import anchor_points, part_links, true_positions, true_rotations
 from robots.config import RobotConfig
 from robots.protocol import Observation, Robot
 from robots.recording import Recorder
@@ -281,9 +281,12 @@ class RobotEpisode:
         n_old = len(tr["links"])
         before = true_positions(tr["anchors"], tr["links"], tr["link_poses"])
         after = true_positions(tr["anchors"], tr["links"], obs.link_poses)
-        self.true_moved = np.r_[np.linalg.norm(after - before, axis=1) >
-                                self.tracker_config.move_threshold,
-                                np.zeros(res.n_new, bool)]
+        cfg = self.tracker_config
+        moved = np.linalg.norm(after - before, axis=1) > cfg.move_threshold
+        if cfg.move_rotation > 0:  # the tracker's rule, on the true motion
+            turned = true_rotations(tr["links"], tr["link_poses"], obs.link_poses)
+            moved |= np.nan_to_num(turned) > cfg.move_rotation
+        self.true_moved = np.r_[moved, np.zeros(res.n_new, bool)]
         self.true_moved[np.r_[tr["links"] < 0, np.ones(res.n_new, bool)]] = False
         if res.n_new:
             p = self.tracker.last

@@ -55,6 +55,14 @@ def fit_rigid(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, cq - R @ cp
 
 
+def rotation_degrees(R: np.ndarray) -> np.ndarray | float:
+    """Angle of rotation, degrees, of a (3, 3) matrix or a (..., 3, 3) stack."""
+    R = np.asarray(R, float)
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    a = np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+    return float(a) if np.ndim(a) == 0 else a
+
+
 def _fit_batch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`fit_rigid` for a batch: (I, k, 3) point sets -> (I, 3, 3) R and (I, 3) t."""
     ca, cb = A.mean(axis=1), B.mean(axis=1)

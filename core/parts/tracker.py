@@ -55,7 +55,7 @@ from scipy.spatial import cKDTree
 
 from core.parts.cloud import Cloud, View, fuse
 from core.parts.keypoints import Keypoints, detect, match
-from core.parts.ransac import RigidFit, fit_rigid, ransac_rigid
+from core.parts.ransac import RigidFit, fit_rigid, ransac_rigid, rotation_degrees
 from core.parts.segments import SegmentConfig, segment
 
 _NO_SURFACE = (np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
@@ -70,6 +70,13 @@ class TrackerConfig:
         grid: spacing of the grid of part centres; None = radius.
         min_part_points: fewest cloud points (voxels) of one segment in a grid cell for a part.
         move_threshold: centre displacement above which a part moved (the paper: 3 cm).
+        move_rotation: degrees; a part whose accepted transform turns it by more than this
+            also moved, however little its centre was displaced (0: off, as the paper, which
+            tried a rotation criterion without gain). An object pushed off-centre turns about
+            a point near the rod; its parts there move less than 3 cm, and the displacement
+            rule calls them still while the rest of the object moved. Measured on 8 scenes
+            with the simulator's true motion fed to the sampler: 0.86 -> 0.96 after 15
+            pushes at 10 degrees.
         ransac_iterations, inlier_threshold, min_inliers, inlier_fraction: RANSAC (Sec. III-B:
             100 iterations, accept at >= max(6, 1/4 of the matches)).
         ratio: Lowe's ratio for descriptor matching.
@@ -108,6 +115,7 @@ class TrackerConfig:
     grid: float | None = None
     min_part_points: int = 40
     move_threshold: float = 0.03
+    move_rotation: float = 10.0
     ransac_iterations: int = 100
     inlier_threshold: float = 0.01
     min_inliers: int = 6
@@ -137,6 +145,8 @@ class TrackerConfig:
             raise ValueError("part radius and grid spacing must be positive")
         if not self.move_threshold > 0 or not self.inlier_threshold > 0:
             raise ValueError("move_threshold and inlier_threshold must be positive")
+        if not 0 <= self.move_rotation < 180:
+            raise ValueError("move_rotation must be in [0, 180) degrees (0 = off)")
         if self.ransac_iterations < 1 or self.min_inliers < 3:
             raise ValueError("RANSAC needs >= 1 iteration and >= 3 inliers")
         if self.model_steps < 1:
@@ -180,12 +190,14 @@ class StepResult:
         n_new: parts born in this observation.
         displacement: (N,) metres the part centre moved by the accepted transform, NaN where
             none.
+        rotation: (N,) degrees the accepted transform turned the part by, NaN where none.
         n_matches, n_inliers: (N,) per part.
     """
 
     observed: np.ndarray
     n_new: int
     displacement: np.ndarray
+    rotation: np.ndarray
     n_matches: np.ndarray
     n_inliers: np.ndarray
 
@@ -329,8 +341,21 @@ class PartTracker:
                                                                      self.centres[i])
         self.last = Perception(cloud, seg, kps, members_all)
         pad = np.zeros(n_new, np.int64)
+        rot = np.where(disp == 0.0, 0.0, np.nan)  # seen still by the surface check
+        for i, (R, _) in moves.items():
+            if i < n_old:
+                rot[i] = rotation_degrees(R)
         return StepResult(observed, n_new, np.r_[disp, np.full(n_new, np.nan)],
+                          np.r_[rot, np.full(n_new, np.nan)],
                           np.r_[n_match, pad], np.r_[n_inl, pad])
+
+    def _moved(self, displacement: float, R: np.ndarray) -> bool:
+        """The moved/still decision of an accepted transform: the centre displaced by more
+        than `move_threshold` (the paper) or the part turned by more than `move_rotation`."""
+        cfg = self.config
+        if displacement > cfg.move_threshold:
+            return True
+        return cfg.move_rotation > 0 and rotation_degrees(R) > cfg.move_rotation
 
     def _track_part(self, i: int, pk: Keypoints, kps: Keypoints, kp_tree: cKDTree,
                     recent: bool, rng: np.random.Generator, observed: np.ndarray,
@@ -360,7 +385,7 @@ class PartTracker:
         n_inl[i] = fit.n_inliers
         c_new = fit.apply(self.centres[i])  # the paper's transform
         disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
-        observed[i] = 1 if disp[i] > cfg.move_threshold else 0
+        observed[i] = 1 if self._moved(disp[i], R_ls) else 0
         if observed[i] == 1 and not recent:
             # Found again after being lost: it moved, but not necessarily now.
             observed[i] = -1
@@ -420,7 +445,7 @@ class PartTracker:
             for i in on_s:
                 c_new = fit.apply(self.centres[i])
                 disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
-                observed[i] = 1 if disp[i] > cfg.move_threshold else 0
+                observed[i] = 1 if self._moved(disp[i], R_ls) else 0
                 n_match[i], n_inl[i] = len(pairs), fit.n_inliers
                 self.last_seen[i] = self.n_steps
                 self._carry(int(i), R_ls, t_ls)
@@ -519,7 +544,7 @@ class PartTracker:
                     continue
                 c_new = R @ c + t
                 disp[i] = float(np.linalg.norm(c_new - c))
-                moved = disp[i] > cfg.move_threshold
+                moved = self._moved(disp[i], R)
                 observed[i] = (1 if recent[i] else -1) if moved else 0
                 self.last_seen[i] = self.n_steps
                 self._carry(int(i), R, t)

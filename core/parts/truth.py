@@ -55,3 +55,15 @@ def true_positions(anchors: np.ndarray, links: np.ndarray, link_poses: np.ndarra
     T = link_poses[links[ok]]
     out[ok] = np.einsum("nij,nj->ni", T[:, :3, :3], anchors[ok]) + T[:, :3, 3]
     return out
+
+
+def true_rotations(links: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """(N,) degrees each part's link turned between two sets of link poses (NaN where the
+    link is -1)."""
+    from core.parts.ransac import rotation_degrees
+
+    out = np.full(len(links), np.nan)
+    ok = links >= 0
+    R = after[links[ok], :3, :3] @ np.swapaxes(before[links[ok], :3, :3], -1, -2)
+    out[ok] = rotation_degrees(R)
+    return out

@@ -163,6 +163,8 @@ def test_config_validation() -> None:
     with pytest.raises(ValueError):
         TrackerConfig(min_inliers=2)
     with pytest.raises(ValueError):
+        TrackerConfig(move_rotation=-1.0)
+    with pytest.raises(ValueError):
         PartTracker().step([], np.random.default_rng(0))
 
 
@@ -365,5 +367,39 @@ def test_older_key_points_find_a_part_its_latest_do_not(apart_scene: PybulletRob
         two = PartTracker.load(state)
         assert one.step(views, np.random.default_rng(3)).observed[j] == -1
         assert two.step(views, np.random.default_rng(3)).observed[j] == 1
+    finally:
+        robot.restore_state(saved)
+
+
+def test_a_part_turned_in_place_moved(apart_scene: PybulletRobot) -> None:
+    """Rotation rule: the shoe box turned by 25 degrees about one of its parts leaves that
+    part's centre where it was (< 3 cm), so the displacement rule alone calls it still; with
+    `move_rotation` = 10 degrees it moved, and the measured rotation is the true one. The
+    other objects stay still either way."""
+    robot = apart_scene
+    saved = robot.save_state()
+    try:
+        tracker = PartTracker(TrackerConfig())
+        tracker.first(_views(robot.observe()))
+        links, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
+                                    robot.link_object)
+        on0 = np.flatnonzero(objs == 0)
+        j = int(on0[np.argmax([len(tracker.part_keypoints[i]) for i in on0])])
+        pivot = tracker.centres[j, :2].copy()
+        base = robot.link_poses()[links[j]][:2, 3]
+        turn = np.radians(25.0)
+        c, s = np.cos(turn), np.sin(turn)
+        x, y = pivot + np.array([[c, -s], [s, c]]) @ (base - pivot)
+        robot.move_object(0, float(x), float(y), 0.2 + turn)
+        views = _views(robot.observe())
+        state = tracker.save()
+        plain = PartTracker.load({**state, "config": {**state["config"], "move_rotation": 0.0}})
+        r = tracker.step(views, np.random.default_rng(0))
+        r_plain = plain.step(views, np.random.default_rng(0))
+        assert r.displacement[j] < 0.03
+        assert r.observed[j] == 1 and abs(r.rotation[j] - 25.0) < 5.0
+        assert r_plain.observed[j] == 0
+        others = np.flatnonzero((objs >= 0) & (objs != 0))
+        assert np.all(r.observed[others] <= 0) and np.all(r_plain.observed[others] <= 0)
     finally:
         robot.restore_state(saved)
