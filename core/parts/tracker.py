@@ -74,9 +74,10 @@ class TrackerConfig:
             also moved, however little its centre was displaced (0: off, as the paper, which
             tried a rotation criterion without gain). An object pushed off-centre turns about
             a point near the rod; its parts there move less than 3 cm, and the displacement
-            rule calls them still while the rest of the object moved. Measured on 8 scenes
-            with the simulator's true motion fed to the sampler: 0.86 -> 0.96 after 15
-            pushes at 10 degrees.
+            rule calls them still while the rest of the object moved. On `nudge bench
+            pipeline` (15 scenes, r = 6 cm) after 15 pushes: 0.79 -> 0.89 (0.89 at 10
+            degrees; 5 is ahead at pushes 2-14, e.g. push 5 0.84 against 0.80), with the
+            simulator's true movement 0.83 -> 0.93.
         ransac_iterations, inlier_threshold, min_inliers, inlier_fraction: RANSAC (Sec. III-B:
             100 iterations, accept at >= max(6, 1/4 of the matches)).
         ratio: Lowe's ratio for descriptor matching.
@@ -115,7 +116,7 @@ class TrackerConfig:
     grid: float | None = None
     min_part_points: int = 40
     move_threshold: float = 0.03
-    move_rotation: float = 10.0
+    move_rotation: float = 5.0
     ransac_iterations: int = 100
     inlier_threshold: float = 0.01
     min_inliers: int = 6

@@ -374,7 +374,7 @@ def test_older_key_points_find_a_part_its_latest_do_not(apart_scene: PybulletRob
 def test_a_part_turned_in_place_moved(apart_scene: PybulletRobot) -> None:
     """Rotation rule: the shoe box turned by 25 degrees about one of its parts leaves that
     part's centre where it was (< 3 cm), so the displacement rule alone calls it still; with
-    `move_rotation` = 10 degrees it moved, and the measured rotation is the true one. The
+    `move_rotation` (5 degrees) it moved, and the measured rotation is the true one. The
     other objects stay still either way."""
     robot = apart_scene
     saved = robot.save_state()
