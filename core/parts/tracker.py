@@ -74,10 +74,11 @@ class TrackerConfig:
             also moved, however little its centre was displaced (0: off, as the paper, which
             tried a rotation criterion without gain). An object pushed off-centre turns about
             a point near the rod; its parts there move less than 3 cm, and the displacement
-            rule calls them still while the rest of the object moved. On `nudge bench
-            pipeline` (15 scenes, r = 6 cm) after 15 pushes: 0.79 -> 0.89 (0.89 at 10
-            degrees; 5 is ahead at pushes 2-14, e.g. push 5 0.84 against 0.80), with the
-            simulator's true movement 0.83 -> 0.93.
+            rule calls them still while the rest of the object moved. A turn counts only
+            if the part's kept surface is no longer where it was. On `nudge bench pipeline`
+            (15 scenes, r = 6 cm) after 15 pushes: 0.79 -> 0.89, with the simulator's true
+            movement 0.83 -> 0.93. 5 degrees was better early (push 5: 0.84 against 0.80)
+            but saw a box nudged by 4.6 degrees moving (its fits said 5.1-5.8).
         ransac_iterations, inlier_threshold, min_inliers, inlier_fraction: RANSAC (Sec. III-B:
             100 iterations, accept at >= max(6, 1/4 of the matches)).
         ratio: Lowe's ratio for descriptor matching.
@@ -116,7 +117,7 @@ class TrackerConfig:
     grid: float | None = None
     min_part_points: int = 40
     move_threshold: float = 0.03
-    move_rotation: float = 5.0
+    move_rotation: float = 10.0
     ransac_iterations: int = 100
     inlier_threshold: float = 0.01
     min_inliers: int = 6
@@ -227,6 +228,7 @@ class PartTracker:
         self.part_surface: list[tuple[np.ndarray, np.ndarray]] = []
         self.last: Perception | None = None
         self._tree: cKDTree | None = None
+        self._cloud: Cloud | None = None
         # The previous observation's key points and their surface segments (segment fits).
         self._prev_kps: Keypoints | None = None
         self._prev_kp_seg = np.zeros(0, np.int64)
@@ -283,6 +285,7 @@ class PartTracker:
         cfg = self.config
         cloud, seg, kps, kp_seg = self._perceive(views)
         self._tree = cKDTree(cloud.points) if len(cloud) else None
+        self._cloud = cloud
         n_old = self.n_parts
         if pushed and n_old:
             self.n_steps += 1
@@ -350,13 +353,19 @@ class PartTracker:
                           np.r_[rot, np.full(n_new, np.nan)],
                           np.r_[n_match, pad], np.r_[n_inl, pad])
 
-    def _moved(self, displacement: float, R: np.ndarray) -> bool:
-        """The moved/still decision of an accepted transform: the centre displaced by more
-        than `move_threshold` (the paper) or the part turned by more than `move_rotation`."""
+    def _moved(self, i: int, displacement: float, R: np.ndarray) -> bool:
+        """The moved/still decision of part i's accepted transform: the centre displaced by
+        more than `move_threshold` (the paper), or the part turned by more than
+        `move_rotation` while its kept surface is no longer where it was (the rotation of a
+        fit on a few key points is noisy by a few degrees; a part that did not move is still
+        there, print and all)."""
         cfg = self.config
         if displacement > cfg.move_threshold:
             return True
-        return cfg.move_rotation > 0 and rotation_degrees(R) > cfg.move_rotation
+        if not cfg.move_rotation > 0 or rotation_degrees(R) <= cfg.move_rotation:
+            return False
+        pts, rgb = self.part_surface[i]
+        return len(pts) < 10 or not self._surface_there(self._cloud, pts, rgb)
 
     def _track_part(self, i: int, pk: Keypoints, kps: Keypoints, kp_tree: cKDTree,
                     recent: bool, rng: np.random.Generator, observed: np.ndarray,
@@ -386,7 +395,7 @@ class PartTracker:
         n_inl[i] = fit.n_inliers
         c_new = fit.apply(self.centres[i])  # the paper's transform
         disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
-        observed[i] = 1 if self._moved(disp[i], R_ls) else 0
+        observed[i] = 1 if self._moved(int(i), disp[i], R_ls) else 0
         if observed[i] == 1 and not recent:
             # Found again after being lost: it moved, but not necessarily now.
             observed[i] = -1
@@ -446,7 +455,7 @@ class PartTracker:
             for i in on_s:
                 c_new = fit.apply(self.centres[i])
                 disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
-                observed[i] = 1 if self._moved(disp[i], R_ls) else 0
+                observed[i] = 1 if self._moved(int(i), disp[i], R_ls) else 0
                 n_match[i], n_inl[i] = len(pairs), fit.n_inliers
                 self.last_seen[i] = self.n_steps
                 self._carry(int(i), R_ls, t_ls)
@@ -545,7 +554,7 @@ class PartTracker:
                     continue
                 c_new = R @ c + t
                 disp[i] = float(np.linalg.norm(c_new - c))
-                moved = self._moved(disp[i], R)
+                moved = self._moved(int(i), disp[i], R)
                 observed[i] = (1 if recent[i] else -1) if moved else 0
                 self.last_seen[i] = self.n_steps
                 self._carry(int(i), R, t)

@@ -374,7 +374,7 @@ def test_older_key_points_find_a_part_its_latest_do_not(apart_scene: PybulletRob
 def test_a_part_turned_in_place_moved(apart_scene: PybulletRobot) -> None:
     """Rotation rule: the shoe box turned by 25 degrees about one of its parts leaves that
     part's centre where it was (< 3 cm), so the displacement rule alone calls it still; with
-    `move_rotation` (5 degrees) it moved, and the measured rotation is the true one. The
+    `move_rotation` (10 degrees) it moved, and the measured rotation is the true one. The
     other objects stay still either way."""
     robot = apart_scene
     saved = robot.save_state()
@@ -403,3 +403,23 @@ def test_a_part_turned_in_place_moved(apart_scene: PybulletRobot) -> None:
         assert np.all(r.observed[others] <= 0) and np.all(r_plain.observed[others] <= 0)
     finally:
         robot.restore_state(saved)
+
+
+def test_a_fit_turned_by_noise_on_a_still_part_is_still(apart_scene: PybulletRobot) -> None:
+    """Rotation rule guard: a part whose stored key points are turned by 12 degrees about
+    their centre (as a noisy fit on few key points would be) gets a fit that turns it by about
+    12 degrees, but nothing moved and its kept surface is where it was: still, not moved."""
+    robot = apart_scene
+    tracker = PartTracker(TrackerConfig())
+    tracker.first(_views(robot.observe()))
+    j = int(np.argmax([len(k) for k in tracker.part_keypoints]))
+    pk = tracker.part_keypoints[j]
+    a = np.radians(12.0)
+    Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    c = pk.points.mean(axis=0)
+    tracker.part_keypoints[j] = type(pk)((pk.points - c) @ Rz.T + c, pk.descriptors, pk.view)
+    r = tracker.step(_views(robot.observe()), np.random.default_rng(0))
+    assert r.n_inliers[j] >= 6 and r.rotation[j] > 10.0
+    assert r.displacement[j] < 0.03
+    assert r.observed[j] == 0
+    assert np.all(r.observed <= 0)
