@@ -12,6 +12,9 @@ labelled scenes (their first observation); with `--clue shape` the per-object cl
     whose k-th push went to the isolated object; the paper: with the clue it is avoided at
     first).
 The rates are fixed to MAP values estimated beforehand on separate scenes, as the paper does.
+With `--weigh-pushes P` (default 0: the clue at full weight, as the paper) the training
+scenes are also pushed P times at random and the weight of the clue's log-likelihood is chosen
+on those labelled sessions (`core.segmentation.visual.calibrate_weight`; not in the paper).
 """
 
 from __future__ import annotations
@@ -27,7 +30,14 @@ from benchmarks.report import curve, plot_curves, summary
 from benchmarks.worlds import calibrate_rates, choose, make_world
 from core.segmentation.api import quality
 from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior, sample_posterior
-from core.segmentation.visual import centred_xy, learn_prior, learn_shape_prior, save_prior
+from core.segmentation.policy import random_push
+from core.segmentation.visual import (
+    calibrate_weight,
+    centred_xy,
+    learn_prior,
+    learn_shape_prior,
+    save_prior,
+)
 
 MODELS = ("blind", "visual")
 ISOLATED = 3  # object 3 of cluster3_isolated1 stands apart
@@ -45,22 +55,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clue", choices=["compact", "shape"], default="compact",
                         help="compact: the paper's one sigma for all objects; shape: each "
                              "object its own covariance (normal-inverse-Wishart)")
+    parser.add_argument("--weigh-pushes", type=int, default=0,
+                        help="push each training scene this often at random and weigh the "
+                             "clue on those sessions (0: full weight, as the paper)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("bench-out/visual"))
 
 
 def learn(kind: str, n: int, seed_seq: np.random.SeedSequence, bar: tqdm,
-          clue: str = "compact") -> VisualPrior | ShapePrior:
-    scenes = []
-    for ss in seed_seq.spawn(n):
-        world = make_world(kind, "cluster4", ss)
+          clue: str = "compact", pushes: int = 0, push_seq: np.random.SeedSequence | None = None
+          ) -> tuple[VisualPrior | ShapePrior, list]:
+    """The clue learned on the first observation of `n` labelled scenes, and (with `pushes`)
+    the logs of the same scenes after that many random pushes, for weighing the clue."""
+    scenes, logs = [], []
+    push_ss = (push_seq or np.random.SeedSequence(0)).spawn(n)
+    for ss, pss in zip(seed_seq.spawn(n), push_ss, strict=True):
+        world = make_world(kind, "cluster4", ss, max(pushes, 15))
         try:
             log = world.log()
             scenes.append((centred_xy(log.positions), list(log.ground_truth)))
+            rng = np.random.default_rng(pss)
+            for _ in range(pushes):
+                cand = world.candidates()
+                if len(cand) == 0:
+                    break
+                world.push(random_push(cand, rng))
+            if pushes:
+                logs.append(world.log())
         finally:
             world.close()
         bar.update(1)
-    return learn_prior(scenes) if clue == "compact" else learn_shape_prior(scenes)
+    return (learn_prior(scenes) if clue == "compact" else learn_shape_prior(scenes)), logs
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -69,11 +94,25 @@ def run(args: argparse.Namespace) -> dict:
         raise ValueError("scene and trial counts and samples must be >= 1, pushes >= 0")
     started = time.perf_counter()
     clue = getattr(args, "clue", "compact")
-    train_ss, cal_ss, rand_ss, mi_ss = np.random.SeedSequence(args.seed).spawn(4)
+    weigh = getattr(args, "weigh_pushes", 0) or 0
+    if weigh < 0:
+        raise ValueError("--weigh-pushes must be >= 0")
+    # (the fifth stream is new: the first four are those of runs without weighing)
+    train_ss, cal_ss, rand_ss, mi_ss, weigh_ss = np.random.SeedSequence(args.seed).spawn(5)
     with tqdm(total=args.train_scenes + args.calibration_scenes, desc="learning",
               unit="scene") as bar:
-        prior = learn(args.world, args.train_scenes, train_ss, bar, clue)
+        prior, train_logs = learn(args.world, args.train_scenes, train_ss, bar, clue, weigh,
+                                  weigh_ss)
         rates = calibrate_rates(args.world, args.calibration_scenes, 15, cal_ss, bar)
+    weight_scores: dict[float, float] = {}
+    if weigh:
+        from core.segmentation.visual import WEIGHTS
+
+        with tqdm(total=len(WEIGHTS) * len(train_logs), desc="weighing the clue",
+                  unit="session") as bar:
+            prior, weight_scores = calibrate_weight(
+                prior, train_logs, np.random.default_rng(weigh_ss.spawn(1)[0]),
+                config=GibbsConfig(n_samples=args.samples, fixed_rates=rates), progress=bar)
     args.out.mkdir(parents=True, exist_ok=True)
     if isinstance(prior, VisualPrior):
         save_prior(prior, args.out / "visual_prior.json", scenes=args.train_scenes,
@@ -81,6 +120,9 @@ def run(args: argparse.Namespace) -> dict:
         learned = {"sigma_m2": prior.sigma, "v_m2": prior.v}
     else:
         learned = {"shape_k0": prior.k0, "shape_nu0": prior.nu0, "shape_psi_m2": prior.psi}
+    learned["clue_weight"] = prior.weight
+    if weight_scores:
+        learned["weight_pair_log_score"] = {str(w): round(v, 4) for w, v in weight_scores.items()}
     config = GibbsConfig(n_samples=args.samples, fixed_rates=rates)
     visual_of = {"blind": None, "visual": prior}
 
@@ -162,7 +204,7 @@ def run(args: argparse.Namespace) -> dict:
     cfg = {"world": args.world, "clue": clue, "seed": args.seed, "train_scenes": args.train_scenes,
            "random_scenes": args.random_scenes, "random_pushes": args.random_pushes,
            "mi_trials": args.mi_trials, "mi_pushes": args.mi_pushes, "samples": args.samples,
-           "calibration_scenes": args.calibration_scenes, "J": 100, "K": 100, "alpha": 1.0}
+           "calibration_scenes": args.calibration_scenes, "weigh_pushes": weigh, "J": 100, "K": 100, "alpha": 1.0}
     raw = {"random": {m: q_rand[m].tolist() for m in MODELS},
            "mi": {m: q_mi[m].tolist() for m in MODELS},
            "on_isolated": {m: iso[m].tolist() for m in MODELS}}

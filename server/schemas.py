@@ -106,15 +106,22 @@ class VisualPriorOut(_Out):
     k0: float | None = Field(None, description="shape: how tightly objects keep to the centre")
     nu0: float | None = Field(None, description="shape: degrees of freedom of the covariance")
     psi: float | None = Field(None, description="shape: scale of the covariance, m^2")
+    weight: float = Field(1.0, description="multiplies the clue's log-likelihood (1: as the "
+                                           "paper; chosen on labelled pushes with weigh)")
+    weight_scores: dict[str, float] | None = Field(
+        None, description="mean pair log score of each weight tried (with weigh)")
     scenes: int = Field(description="labelled scenes it was learned from")
     sessions: list[str] = Field(default_factory=list, description="those sessions' ids")
     at: float = Field(description="when it was learned, seconds since the epoch")
 
 
 class LearnPriorIn(_In):
-    """Which clue to learn: the paper's ("compact", default) or each object its own shape."""
+    """Which clue to learn: the paper's ("compact", default) or each object its own shape;
+    with `weigh`, also the weight of its log-likelihood, chosen on the labelled sessions that
+    have pushes (not in the paper)."""
 
     clue: Literal["compact", "shape"] = "compact"
+    weigh: bool = False
 
 
 class VisualPriorState(_Out):

@@ -332,10 +332,11 @@ class Session:
         info = self.visual_info
         if info is None or log_.positions is None:
             return None
+        weight = float(info.get("weight", 1.0))
         if info.get("clue") == "shape":
             return ShapePrior(k0=float(info["k0"]), nu0=float(info["nu0"]),
-                              psi=float(info["psi"]))
-        return VisualPrior(sigma=float(info["sigma"]), v=float(info["v"]))
+                              psi=float(info["psi"]), weight=weight)
+        return VisualPrior(sigma=float(info["sigma"]), v=float(info["v"]), weight=weight)
 
     def labels_list(self) -> list[Any] | None:
         if not self.labels or self.log is None:
@@ -1138,12 +1139,16 @@ class SessionManager:
             self.sessions[s.id] = s
             s.start()
 
-    async def learn_visual_prior(self, clue: str = "compact") -> dict[str, Any]:
+    async def learn_visual_prior(self, clue: str = "compact", weigh: bool = False
+                                 ) -> dict[str, Any]:
         """Learn the spatial clue (sigma, v of the paper's Sec. III-D, or with clue "shape" the
         per-object shape clue) from the operators' labels of every segmentation session by
-        maximum marginal likelihood; the sessions made from now on use it. Refused (409) when
-        no session has two labelled parts with positions."""
-        from core.segmentation.visual import learn_prior_from_logs
+        maximum marginal likelihood; with `weigh` also the clue's weight on the labelled
+        sessions with pushes (`core.segmentation.visual.calibrate_weight`, seeded: the same
+        sessions give the same weight). The sessions made from now on use it. Refused (409)
+        when no session has two labelled parts with positions, or, to weigh, none has a
+        push; nothing changes then."""
+        from core.segmentation.visual import calibrate_weight, learn_prior_from_logs
 
         logs, ids = [], []
         for s in self.sessions.values():
@@ -1154,9 +1159,19 @@ class SessionManager:
             prior, used = await asyncio.to_thread(learn_prior_from_logs, logs, clue)
         except ValueError as exc:
             raise Refused(409, f"{exc}: label at least two parts of a session first") from None
+        scores: dict[float, float] | None = None
+        if weigh:
+            pushed = [lg for lg in logs if lg.n_steps > 0]
+            if not pushed:
+                raise Refused(409, "no labelled session has a push to weigh the clue on")
+            prior, scores = await asyncio.to_thread(
+                calibrate_weight, prior, pushed, np.random.default_rng(0))
         params = ({"clue": "shape", "k0": prior.k0, "nu0": prior.nu0, "psi": prior.psi}
                   if isinstance(prior, ShapePrior) else
                   {"clue": "compact", "sigma": prior.sigma, "v": prior.v})
+        params["weight"] = prior.weight
+        if scores is not None:
+            params["weight_scores"] = {str(w): round(v, 5) for w, v in scores.items()}
         record = {**params, "scenes": used, "sessions": ids, "at": time.time()}
         await asyncio.to_thread(self.store.add_visual_prior, record)
         self.visual_prior = record

@@ -169,10 +169,11 @@ function describePrior(p) {
   // variances (m^2) are shown as standard deviations in cm too, which people read
   const cm = (x) => (100 * Math.sqrt(x)).toFixed(1);
   const from = `from ${p.scenes} scene${p.scenes === 1 ? "" : "s"}`;
+  const weight = p.weight !== undefined && p.weight !== 1 ? `, weight ${p.weight}` : "";
   if (p.clue === "shape") {
-    return `shape clue: k0 ${p.k0.toFixed(3)}, nu0 ${p.nu0.toFixed(2)}, psi ${p.psi.toExponential(2)} m² (${cm(p.psi)} cm), ${from}`;
+    return `shape clue: k0 ${p.k0.toFixed(3)}, nu0 ${p.nu0.toFixed(2)}, psi ${p.psi.toExponential(2)} m² (${cm(p.psi)} cm)${weight}, ${from}`;
   }
-  return `sigma ${p.sigma.toExponential(2)} m² (${cm(p.sigma)} cm), v ${p.v.toExponential(2)} m² (${cm(p.v)} cm), ${from}`;
+  return `sigma ${p.sigma.toExponential(2)} m² (${cm(p.sigma)} cm), v ${p.v.toExponential(2)} m² (${cm(p.v)} cm)${weight}, ${from}`;
 }
 
 function renderPrior(prior) {
@@ -184,7 +185,8 @@ async function loadPrior() {
 }
 
 async function learnPrior() {
-  renderPrior((await api("POST", "/api/visual-prior/learn", { clue: $("prior-clue").value })).prior);
+  renderPrior((await api("POST", "/api/visual-prior/learn",
+                         { clue: $("prior-clue").value, weigh: $("prior-weigh").checked })).prior);
 }
 
 function renderSession(s) {

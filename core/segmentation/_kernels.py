@@ -76,9 +76,10 @@ def _vis(n, sx, sy, sxx, sdd, sxy, mode, vp):
     """log marginal of n planar positions: sums sx, sy, sxx = sum(x^2 + y^2),
     sdd = sum(x^2 - y^2), sxy = sum(x y).
 
-    mode 1 (Sec. III-D): x ~ N(phi, s I), phi ~ N(0, v I), phi integrated out; vp = (s, v, -).
+    mode 1 (Sec. III-D): x ~ N(phi, s I), phi ~ N(0, v I), phi integrated out; vp = (s, v, -, w).
     mode 2 (shape): x ~ N(phi, Sigma) with (phi, Sigma) normal-inverse-Wishart, phi | Sigma ~
-    N(0, Sigma / k0), Sigma ~ IW(psi I, nu0), both integrated out; vp = (k0, nu0, psi)."""
+    N(0, Sigma / k0), Sigma ~ IW(psi I, nu0), both integrated out; vp = (k0, nu0, psi, w).
+    Either is multiplied by the weight w = vp[3] (1: the likelihood as it stands)."""
     if n == 0:
         return 0.0
     if mode == 2:
@@ -92,7 +93,7 @@ def _vis(n, sx, sy, sxx, sdd, sxy, mode, vp):
         a = psi + qxx - sx * sx / kn
         b = sxy - sx * sy / kn
         c = psi + qyy - sy * sy / kn
-        return (
+        return vp[3] * (
             -n * math.log(math.pi)
             + math.lgamma(0.5 * nun) + math.lgamma(0.5 * nun - 0.5)
             - math.lgamma(0.5 * nu0) - math.lgamma(0.5 * nu0 - 0.5)
@@ -102,7 +103,7 @@ def _vis(n, sx, sy, sxx, sdd, sxy, mode, vp):
     vis_s = vp[0]
     vis_v = vp[1]
     a = vis_s + n * vis_v
-    return (
+    return vp[3] * (
         -n * math.log(2.0 * math.pi * vis_s)
         - math.log(a / vis_s)
         - (sxx - vis_v * (sx * sx + sy * sy) / a) / (2.0 * vis_s)

@@ -36,14 +36,23 @@ from core.segmentation.partitions import (
 @dataclass(frozen=True)
 class VisualPrior:
     """Spatial compactness (Sec. III-D): part positions of object k are N(phi_k, sigma I) with
-    phi_k ~ N(0, v I) on the table plane. `sigma` and `v` are variances in square metres."""
+    phi_k ~ N(0, v I) on the table plane. `sigma` and `v` are variances in square metres.
+    `weight` multiplies the clue's log-likelihood (1: as the paper; not in the paper, see
+    `core.segmentation.visual.calibrate_weight`)."""
 
     sigma: float
     v: float
+    weight: float = 1.0
 
     def __post_init__(self) -> None:
         if not (self.sigma > 0 and self.v > 0 and np.isfinite(self.sigma) and np.isfinite(self.v)):
             raise ValueError("visual prior sigma and v must be positive, finite variances")
+        _check_weight(self.weight)
+
+
+def _check_weight(w: float) -> None:
+    if not (isinstance(w, (int, float)) and np.isfinite(w) and 0 < w <= 10):
+        raise ValueError("visual prior weight must be in (0, 10]")
 
 
 @dataclass(frozen=True)
@@ -58,11 +67,13 @@ class ShapePrior:
     k0: float
     nu0: float
     psi: float
+    weight: float = 1.0
 
     def __post_init__(self) -> None:
         if not (self.k0 > 0 and self.nu0 > 1 and self.psi > 0
                 and all(np.isfinite([self.k0, self.nu0, self.psi]))):
             raise ValueError("shape prior needs k0 > 0, nu0 > 1 and psi > 0, all finite")
+        _check_weight(self.weight)
 
 
 @dataclass(frozen=True)
@@ -231,12 +242,12 @@ def sample_posterior(
     if visual is not None:
         xy = np.ascontiguousarray(spatial_features(log, packed.index), dtype=np.float64)
         if isinstance(visual, ShapePrior):
-            vis_mode, vp = 2, np.array([visual.k0, visual.nu0, visual.psi], float)
+            vis_mode, vp = 2, np.array([visual.k0, visual.nu0, visual.psi, visual.weight], float)
         else:
-            vis_mode, vp = 1, np.array([visual.sigma, visual.v, 0.0], float)
+            vis_mode, vp = 1, np.array([visual.sigma, visual.v, 0.0, visual.weight], float)
     else:
         xy = np.zeros((n_act, 3))
-        vis_mode, vp = 0, np.ones(3)
+        vis_mode, vp = 0, np.ones(4)
     fixed = config.fixed_rates is not None
     rates = config.fixed_rates.as_array() if fixed else np.full(4, 0.5)
     per_chain = -(-config.n_samples // config.n_chains)

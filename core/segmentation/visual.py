@@ -14,7 +14,15 @@ marginal likelihood over labelled scenes in (log sigma, log v) with L-BFGS and t
 gradient. Another feature (e.g. colour) is another term of this shape: a per-object log
 marginal over sufficient statistics, added to the Gibbs conditionals.
 
-Not in the paper: the shape clue (`ShapePrior`, `shape_log_marginal`, `learn_shape_prior`)
+Not in the paper: the weight of the clue (`calibrate_weight`). The clue counts every part as
+an independent draw around its object's centre, but parts are cut on a grid and fill their
+object's outline; with push evidence on top, a clue at full weight keeps cutting a long object
+into compact halves that its movement says belong together. Its log-likelihood is multiplied
+by a weight w chosen on labelled sessions with pushes: the w whose posterior pair
+probabilities score best (mean log probability of the true together / apart of every
+labelled pair, a proper score of what the segmentation quality is computed from).
+
+Also not in the paper: the shape clue (`ShapePrior`, `shape_log_marginal`, `learn_shape_prior`)
 gives each object its own covariance under a normal-inverse-Wishart prior, integrated out in
 closed form, so that the parts of a long object may lie along a line. One sigma for every
 object pays for cutting a long object into two compact ones.
@@ -22,6 +30,7 @@ object pays for cutting a long object into two compact ones.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -31,7 +40,7 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.special import multigammaln
 
-from core.segmentation.gibbs import ShapePrior, VisualPrior
+from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior, sample_posterior
 from core.segmentation.interaction_log import InteractionLog
 
 
@@ -161,12 +170,14 @@ def centred_xy(positions: np.ndarray, mask: np.ndarray | None = None) -> np.ndar
 
 def save_prior(prior: VisualPrior | ShapePrior, path: str | Path, **info: object) -> None:
     """Write a prior file: {"format": "nudge.visual-prior/1", "sigma", "v"} for the paper's
-    clue, with "clue": "shape" and "k0", "nu0", "psi" for the shape clue."""
+    clue, with "clue": "shape" and "k0", "nu0", "psi" for the shape clue; "weight" (optional
+    on reading, default 1) multiplies the clue's log-likelihood."""
     if isinstance(prior, ShapePrior):
         body: dict[str, object] = {"clue": "shape", "k0": prior.k0, "nu0": prior.nu0,
                                    "psi": prior.psi}
     else:
         body = {"sigma": prior.sigma, "v": prior.v}
+    body["weight"] = prior.weight
     Path(path).write_text(json.dumps({"format": "nudge.visual-prior/1", **body, **info}))
 
 
@@ -179,15 +190,22 @@ def load_prior(path: str | Path) -> VisualPrior | ShapePrior:
     if not isinstance(obj, dict) or obj.get("format") != "nudge.visual-prior/1":
         raise ValueError(f"{path}: not a visual prior (format nudge.visual-prior/1)")
     clue = obj.get("clue", "compact")
+    try:
+        weight = float(obj.get("weight", 1.0))
+        if not 0 < weight <= 10:
+            raise ValueError
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: weight must be a number in (0, 10]") from None
     if clue == "shape":
         try:
-            return ShapePrior(k0=float(obj["k0"]), nu0=float(obj["nu0"]), psi=float(obj["psi"]))
+            return ShapePrior(k0=float(obj["k0"]), nu0=float(obj["nu0"]), psi=float(obj["psi"]),
+                              weight=weight)
         except (KeyError, TypeError, ValueError):
             raise ValueError(f"{path}: a shape prior needs k0 > 0, nu0 > 1 and psi > 0") from None
     if clue != "compact":
         raise ValueError(f"{path}: unknown clue {clue!r} (compact or shape)")
     try:
-        return VisualPrior(sigma=float(obj["sigma"]), v=float(obj["v"]))
+        return VisualPrior(sigma=float(obj["sigma"]), v=float(obj["v"]), weight=weight)
     except (KeyError, TypeError, ValueError):
         raise ValueError(f"{path}: sigma and v must be positive numbers") from None
 
@@ -231,3 +249,57 @@ def learn_prior_from_logs(logs: Sequence[InteractionLog], kind: str = "compact"
     if not scenes:
         raise ValueError("no labelled scene with part positions to learn the visual prior from")
     return (learn_prior(scenes) if kind == "compact" else learn_shape_prior(scenes)), len(scenes)
+
+
+#: The weights `calibrate_weight` chooses from.
+WEIGHTS = (0.25, 0.35, 0.5, 0.7, 1.0)
+
+
+def pair_log_score(C: np.ndarray, labels: Sequence[object | None], mask: np.ndarray
+                   ) -> tuple[float, int]:
+    """Sum over the labelled pairs i < j within `mask` of log C_ij if they are one object, else
+    log(1 - C_ij) (C clipped to [1e-3, 1 - 1e-3]), and the number of pairs."""
+    idx = np.flatnonzero(np.asarray(mask, bool) & np.array([g is not None for g in labels]))
+    if len(idx) < 2:
+        return 0.0, 0
+    lab = [labels[i] for i in idx]
+    same = np.array([[a == b for b in lab] for a in lab])
+    P = np.clip(np.asarray(C, float)[np.ix_(idx, idx)], 1e-3, 1 - 1e-3)
+    iu = np.triu_indices(len(idx), 1)
+    return float(np.where(same, np.log(P), np.log1p(-P))[iu].sum()), len(iu[0])
+
+
+def calibrate_weight(prior: VisualPrior | ShapePrior, logs: Sequence[InteractionLog],
+                     rng: np.random.Generator, *, weights: Sequence[float] = WEIGHTS,
+                     every: int = 3, config: GibbsConfig | None = None, progress=None
+                     ) -> tuple[VisualPrior | ShapePrior, dict[float, float]]:
+    """The weight of the clue's log-likelihood (not in the paper; see the module docstring),
+    chosen from `weights` on labelled sessions with pushes: for each weight the sampler is run
+    on every log after 0, `every`, 2 `every`, ... pushes (and after the last), and the weight
+    with the best mean `pair_log_score` over all labelled pairs is kept. Every weight sees the
+    same random numbers. Returns the prior with that weight and each weight's mean score.
+    ValueError if no log has two labelled parts."""
+    config = config or GibbsConfig(n_samples=200)
+    usable = [lg for lg in logs if lg.ground_truth is not None and lg.positions is not None
+              and sum(g is not None for g in lg.ground_truth) >= 2]
+    if not usable:
+        raise ValueError("no labelled session with part positions to weigh the clue on")
+    if not weights or any(not 0 < w <= 10 for w in weights):
+        raise ValueError("weights must be numbers in (0, 10]")
+    seed = int(rng.integers(2**63))
+    scores: dict[float, float] = {}
+    for w in weights:
+        r = np.random.default_rng(seed)
+        candidate = dataclasses.replace(prior, weight=float(w))
+        total, n = 0.0, 0
+        for lg in usable:
+            steps = sorted(set(range(0, lg.n_steps + 1, max(1, every))) | {lg.n_steps})
+            for t in steps:
+                post = sample_posterior(lg.prefix(t), config, r, visual=candidate)
+                sc, k = pair_log_score(post.coassignment(), lg.ground_truth, lg.born_by(t))
+                total, n = total + sc, n + k
+            if progress is not None:
+                progress.update(1)
+        scores[float(w)] = total / max(1, n)
+    best = max(scores, key=lambda w: scores[w])
+    return dataclasses.replace(prior, weight=best), scores

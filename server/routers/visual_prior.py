@@ -20,6 +20,9 @@ async def get_visual_prior(manager: ManagerDep) -> dict:
 async def learn_visual_prior(manager: ManagerDep, body: LearnPriorIn | None = None) -> dict:
     """Learn the clue (sigma and v; with {"clue": "shape"} the per-object shape clue) by
     maximum marginal likelihood from every segmentation session with at least two labelled
-    parts; sessions made from now on use it. 409 when none has labels."""
+    parts; with {"weigh": true} also the weight of the clue, the one whose posterior pair
+    probabilities score best on the labelled sessions that have pushes. Sessions made from now
+    on use it. 409 when none has labels (or, to weigh, none has pushes)."""
     clue = body.clue if body is not None else "compact"
-    return {"prior": await manager.learn_visual_prior(clue)}
+    weigh = body.weigh if body is not None else False
+    return {"prior": await manager.learn_visual_prior(clue, weigh)}

@@ -72,6 +72,35 @@ def test_visual_likelihood_matches_enumeration():
     assert np.abs(exact - exact_pair_probabilities(log)).max() > 0.1
 
 
+@pytest.mark.parametrize("clue", ["compact", "shape"])
+def test_a_weighted_clue_in_the_sampler_matches_enumeration(clue):
+    # The clue's log-likelihood times 0.4: the sampler gives the enumerated posterior of the
+    # weighted model, which lies between the blind and the full-weight one.
+    positions = [[0.0, 0.0, 0.02], [0.03, 0.01, 0.02], [0.2, 0.1, 0.02], [0.22, 0.12, 0.02],
+                 [0.1, 0.05, 0.02]]
+    log = make_log(5, [(0, [1, N, 0, 0, N]), (2, [0, 0, 1, N, 1])], positions=positions)
+    xy = np.array(positions)[:, :2]
+    xy = xy - xy.mean(axis=0)
+    if clue == "compact":
+        full, weighted = VisualPrior(0.03**2, 0.2**2), VisualPrior(0.03**2, 0.2**2, weight=0.4)
+
+        def vis(labels):
+            return log_marginal(object_stats(xy, list(labels)), full.sigma, full.v)
+    else:
+        full, weighted = ShapePrior(0.2, 3.0, 1e-3), ShapePrior(0.2, 3.0, 1e-3, weight=0.4)
+
+        def vis(labels):
+            labels = np.asarray(labels)
+            return sum(shape_log_marginal(xy[labels == k], full) for k in np.unique(labels))
+
+    exact = exact_pair_probabilities(log, visual_log_lik=lambda s: 0.4 * vis(s))
+    post = sample_posterior(log, GibbsConfig(n_samples=20000), np.random.default_rng(4),
+                            visual=weighted)
+    assert np.abs(post.coassignment() - exact).max() < 0.025
+    at_full = exact_pair_probabilities(log, visual_log_lik=vis)
+    assert np.abs(exact - at_full).max() > 0.05
+
+
 def test_shape_clue_in_the_sampler_matches_enumeration():
     # Two long objects side by side: the compact clue would cut each in two; the shape clue,
     # in the sampler, gives exactly the enumerated posterior.

@@ -7,15 +7,18 @@ from scipy.optimize import approx_fprime
 from scipy.special import gammaln
 from scipy.stats import invwishart, norm
 
-from core.segmentation.gibbs import ShapePrior
+from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior
+from core.segmentation.interaction_log import InteractionLog
 from core.segmentation.visual import (
     _objective,
     builtin_prior,
+    calibrate_weight,
     learn_prior,
     learn_shape_prior,
     load_prior,
     log_marginal,
     object_stats,
+    pair_log_score,
     save_prior,
     shape_log_marginal,
 )
@@ -163,3 +166,62 @@ def test_shape_learning_recovers_the_generating_values():
     assert abs(np.log(got.psi / psi)) < 0.3
     with pytest.raises(ValueError):
         ShapePrior(k0=0.3, nu0=1.0, psi=1e-3)
+
+
+def _labelled_log(rng, truthful):
+    """Three objects of three parts each, in three tight groups on the table, two pushes
+    that move one object each; the labels are the groups (`truthful`) or cut across them."""
+    centres = np.array([[0.0, 0.0], [0.15, 0.0], [0.0, 0.15]])
+    group = np.repeat(np.arange(3), 3)
+    xy = centres[group] + rng.normal(0, 0.01, (9, 2))
+    labels = group if truthful else np.tile(np.arange(3), 3)
+    steps = []
+    for k in (0, 1):
+        steps.append({"action": int(np.flatnonzero(labels == k)[0]),
+                      "observed": [int(x) for x in (labels == k)]})
+    return InteractionLog.from_json({
+        "format": "nudge.interaction-log/1", "n_parts": 9, "steps": steps,
+        "positions": np.c_[xy, np.full(9, 0.02)].tolist(), "ground_truth": labels.tolist()})
+
+
+def test_calibrated_weight_follows_how_well_positions_tell_objects_apart():
+    """Where the labelled objects are the spatial groups the clue at full weight scores best;
+    where the objects cut across the groups (the clue misleads) the smallest weight does.
+    Every weight is scored, and the pair score rewards confident right answers."""
+    prior = VisualPrior(sigma=0.01**2, v=0.1**2)
+    cfg = GibbsConfig(n_samples=300)
+    rng = np.random.default_rng(0)
+    good = [_labelled_log(rng, True) for _ in range(3)]
+    bad = [_labelled_log(rng, False) for _ in range(3)]
+    weights = (0.25, 0.5, 1.0)
+    p_good, s_good = calibrate_weight(prior, good, np.random.default_rng(1), weights=weights,
+                                      every=1, config=cfg)
+    p_bad, s_bad = calibrate_weight(prior, bad, np.random.default_rng(1), weights=weights,
+                                    every=1, config=cfg)
+    assert sorted(s_good) == list(weights) and p_good.weight == 1.0
+    assert p_bad.weight == 0.25 and s_bad[0.25] > s_bad[1.0]
+    assert (p_good.sigma, p_good.v) == (prior.sigma, prior.v)
+    lab = [0, 0, 1, None]
+    C = np.array([[1, 0.9, 0.2, 0.5], [0.9, 1, 0.1, 0.5], [0.2, 0.1, 1, 0.5],
+                  [0.5, 0.5, 0.5, 1]])
+    score, n = pair_log_score(C, lab, np.ones(4, bool))
+    assert n == 3 and np.isclose(score, np.log(0.9) + np.log(0.8) + np.log(0.9))
+    with pytest.raises(ValueError):
+        calibrate_weight(prior, [], np.random.default_rng(0))
+
+
+def test_prior_file_keeps_the_weight(tmp_path):
+    p = tmp_path / "prior.json"
+    save_prior(VisualPrior(0.002, 0.006, weight=0.5), p)
+    assert load_prior(p) == VisualPrior(0.002, 0.006, weight=0.5)
+    save_prior(ShapePrior(0.2, 9.0, 0.01, weight=0.35), p)
+    assert load_prior(p).weight == 0.35
+    p.write_text('{"format": "nudge.visual-prior/1", "sigma": 0.002, "v": 0.006}')
+    assert load_prior(p).weight == 1.0
+    for bad in ('"x"', "0", "-1", "11"):
+        p.write_text('{"format": "nudge.visual-prior/1", "sigma": 0.002, "v": 0.006, '
+                     f'"weight": {bad}}}')
+        with pytest.raises(ValueError, match="weight"):
+            load_prior(p)
+    with pytest.raises(ValueError):
+        VisualPrior(0.002, 0.006, weight=0.0)

@@ -115,3 +115,44 @@ def test_learn_the_shape_clue(make_client: Callable[..., TestClient]) -> None:
     # the paper's clue again, without a body
     r = client.post("/api/visual-prior/learn", headers=AUTH)
     assert r.status_code == 200 and r.json()["prior"]["clue"] == "compact"
+
+
+def _approve(client: TestClient, sid: str) -> None:
+    p = _proposal(client, sid)
+    r = client.post(f"/api/sessions/{sid}/proposal/approve",
+                    json={"proposal_id": p["proposal_id"]}, headers=AUTH)
+    assert r.status_code == 200, r.text
+
+
+def test_weigh_the_clue_on_labelled_pushes(make_client: Callable[..., TestClient]) -> None:
+    from core.segmentation.visual import WEIGHTS
+
+    client = make_client()
+    train = [_new_session(client, seed) for seed in (11, 12)]
+    for sid in train:
+        client.post(f"/api/sessions/{sid}/ground-truth/from-scene", headers=AUTH)
+    # labelled, but no push yet: nothing to weigh the clue on, and nothing changes
+    r = client.post("/api/visual-prior/learn", json={"weigh": True}, headers=AUTH)
+    assert r.status_code == 409 and "push" in r.json()["detail"]
+    assert client.get("/api/visual-prior").json() == {"prior": None}
+    r = client.post("/api/visual-prior/learn", json={"weigh": "yes please"}, headers=AUTH)
+    assert r.status_code == 422
+    for sid in train:
+        for _ in range(2):
+            _approve(client, sid)
+        client.post(f"/api/sessions/{sid}/ground-truth/from-scene", headers=AUTH)
+    r = client.post("/api/visual-prior/learn", json={"weigh": True}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    prior = r.json()["prior"]
+    scores = {float(w): v for w, v in prior["weight_scores"].items()}
+    assert sorted(scores) == sorted(WEIGHTS)
+    assert prior["weight"] == max(scores, key=lambda w: scores[w])
+    # learned again on the same sessions: the same weight (the weighing is seeded)
+    again = client.post("/api/visual-prior/learn", json={"weigh": True}, headers=AUTH).json()
+    assert again["prior"]["weight_scores"] == prior["weight_scores"]
+    # a new session samples with the weighted clue
+    new = _new_session(client, 21)
+    assert client.get(f"/api/sessions/{new}").json()["visual_prior"]["weight"] == prior["weight"]
+    # without weigh: full weight, as the paper
+    plain = client.post("/api/visual-prior/learn", headers=AUTH).json()["prior"]
+    assert plain["weight"] == 1.0 and plain["weight_scores"] is None
