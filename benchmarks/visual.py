@@ -58,6 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weigh-pushes", type=int, default=0,
                         help="push each training scene this often at random and weigh the "
                              "clue on those sessions (0: full weight, as the paper)")
+    parser.add_argument("--sampler-runs", type=int, default=1,
+                        help="score each log by the mean quality of this many independent "
+                             "posteriors (MI pushes follow the first)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("bench-out/visual"))
 
@@ -88,6 +91,16 @@ def learn(kind: str, n: int, seed_seq: np.random.SeedSequence, bar: tqdm,
     return (learn_prior(scenes) if clue == "compact" else learn_shape_prior(scenes)), logs
 
 
+def _quality(log, post, runs: int, config: GibbsConfig, rng: np.random.Generator,
+             visual) -> float:
+    """Quality of `post`, averaged with `runs` - 1 further independent posteriors of the same
+    log (one posterior per push makes single scenes jump by up to 0.1 between pushes)."""
+    qs = [quality(log, post.coassignment())]
+    for _ in range(runs - 1):
+        qs.append(quality(log, sample_posterior(log, config, rng, visual=visual).coassignment()))
+    return float(np.mean(qs))
+
+
 def run(args: argparse.Namespace) -> dict:
     if min(args.train_scenes, args.random_scenes, args.mi_trials, args.calibration_scenes,
            args.samples) < 1 or min(args.random_pushes, args.mi_pushes) < 0:
@@ -95,6 +108,10 @@ def run(args: argparse.Namespace) -> dict:
     started = time.perf_counter()
     clue = getattr(args, "clue", "compact")
     weigh = getattr(args, "weigh_pushes", 0) or 0
+    runs = getattr(args, "sampler_runs", 1)
+    runs = 1 if runs is None else runs
+    if runs < 1:
+        raise ValueError("--sampler-runs must be >= 1")
     if weigh < 0:
         raise ValueError("--weigh-pushes must be >= 0")
     # (the fifth stream is new: the first four are those of runs without weighing)
@@ -140,7 +157,7 @@ def run(args: argparse.Namespace) -> dict:
                 log = world.log()
                 for m in MODELS:
                     post = sample_posterior(log, config, rng, visual=visual_of[m])
-                    q_rand[m][s, t] = quality(log, post.coassignment())
+                    q_rand[m][s, t] = _quality(log, post, runs, config, rng, visual_of[m])
         finally:
             world.close()
 
@@ -159,7 +176,7 @@ def run(args: argparse.Namespace) -> dict:
                 for t in range(args.mi_pushes + 1):
                     log = world.log()
                     post = sample_posterior(log, config, rng, visual=visual_of[m])
-                    q_mi[m][trial, t] = quality(log, post.coassignment())
+                    q_mi[m][trial, t] = _quality(log, post, runs, config, rng, visual_of[m])
                     if t == args.mi_pushes:
                         break
                     part, _ = choose("mi", world, post, rng)
@@ -204,7 +221,7 @@ def run(args: argparse.Namespace) -> dict:
     cfg = {"world": args.world, "clue": clue, "seed": args.seed, "train_scenes": args.train_scenes,
            "random_scenes": args.random_scenes, "random_pushes": args.random_pushes,
            "mi_trials": args.mi_trials, "mi_pushes": args.mi_pushes, "samples": args.samples,
-           "calibration_scenes": args.calibration_scenes, "weigh_pushes": weigh, "J": 100, "K": 100, "alpha": 1.0}
+           "calibration_scenes": args.calibration_scenes, "weigh_pushes": weigh, "sampler_runs": runs, "J": 100, "K": 100, "alpha": 1.0}
     raw = {"random": {m: q_rand[m].tolist() for m in MODELS},
            "mi": {m: q_mi[m].tolist() for m in MODELS},
            "on_isolated": {m: iso[m].tolist() for m in MODELS}}
