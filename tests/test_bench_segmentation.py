@@ -35,3 +35,19 @@ def test_visual_bench_with_the_shape_clue_smoke(tmp_path, capsys):
     f = res["figures"]
     assert f["shape_k0"] > 0 and f["shape_nu0"] > 1 and f["shape_psi_m2"] > 0
     assert len(res["curves"]["random/visual"]["mean"]) == 3
+
+
+def test_visual_bench_weighs_the_clue_and_averages_posteriors(tmp_path, capsys):
+    code = main(["bench", "visual", "--world", "synthetic", "--train-scenes", "3",
+                 "--random-scenes", "1", "--random-pushes", "2", "--mi-trials", "1",
+                 "--mi-pushes", "1", "--calibration-scenes", "1", "--samples", "30",
+                 "--weigh-pushes", "3", "--sampler-runs", "2", "--out", str(tmp_path)])
+    res = json.loads(capsys.readouterr().out)
+    assert code == 0 and res["config"]["weigh_pushes"] == 3 and res["config"]["sampler_runs"] == 2
+    f = res["figures"]
+    scores = {float(w): v for w, v in f["weight_pair_log_score"].items()}
+    assert len(scores) == 5 and f["clue_weight"] == max(scores, key=lambda w: scores[w])
+    assert json.loads((tmp_path / "visual_prior.json").read_text())["weight"] == f["clue_weight"]
+    for bad in (["--sampler-runs", "0"], ["--weigh-pushes", "-1"]):
+        assert main(["bench", "visual", "--world", "synthetic", *bad]) == 2
+    assert "must be >= " in capsys.readouterr().err
