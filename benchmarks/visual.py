@@ -3,7 +3,8 @@
 
 sigma and v are learned by maximising the marginal likelihood on `--train-scenes` separate
 labelled scenes (their first observation); with `--clue shape` the per-object clue
-(`core.segmentation.gibbs.ShapePrior`: each object its own covariance) is learned instead. Then, with and without the clue:
+(`core.segmentation.gibbs.ShapePrior`: each object its own covariance) is learned instead.
+Then, with and without the clue:
 (a) `--random-scenes` scenes of a cluster of four, random pushes, both models on the same
     logs (curves `random/blind`, `random/visual`);
 (b) `--mi-trials` trials of a cluster of three and one isolated object, pushes chosen by
@@ -32,6 +33,7 @@ from core.segmentation.api import quality
 from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior, sample_posterior
 from core.segmentation.policy import random_push
 from core.segmentation.visual import (
+    WEIGHTS,
     calibrate_weight,
     centred_xy,
     learn_prior,
@@ -123,17 +125,15 @@ def run(args: argparse.Namespace) -> dict:
         rates = calibrate_rates(args.world, args.calibration_scenes, 15, cal_ss, bar)
     weight_scores: dict[float, float] = {}
     if weigh:
-        from core.segmentation.visual import WEIGHTS
-
         with tqdm(total=len(WEIGHTS) * len(train_logs), desc="weighing the clue",
                   unit="session") as bar:
             prior, weight_scores = calibrate_weight(
                 prior, train_logs, np.random.default_rng(weigh_ss.spawn(1)[0]),
                 config=GibbsConfig(n_samples=args.samples, fixed_rates=rates), progress=bar)
     args.out.mkdir(parents=True, exist_ok=True)
+    save_prior(prior, args.out / "visual_prior.json", scenes=args.train_scenes,
+               world=args.world)
     if isinstance(prior, VisualPrior):
-        save_prior(prior, args.out / "visual_prior.json", scenes=args.train_scenes,
-                   world=args.world)
         learned = {"sigma_m2": prior.sigma, "v_m2": prior.v}
     else:
         learned = {"shape_k0": prior.k0, "shape_nu0": prior.nu0, "shape_psi_m2": prior.psi}
@@ -221,7 +221,8 @@ def run(args: argparse.Namespace) -> dict:
     cfg = {"world": args.world, "clue": clue, "seed": args.seed, "train_scenes": args.train_scenes,
            "random_scenes": args.random_scenes, "random_pushes": args.random_pushes,
            "mi_trials": args.mi_trials, "mi_pushes": args.mi_pushes, "samples": args.samples,
-           "calibration_scenes": args.calibration_scenes, "weigh_pushes": weigh, "sampler_runs": runs, "J": 100, "K": 100, "alpha": 1.0}
+           "calibration_scenes": args.calibration_scenes, "weigh_pushes": weigh,
+           "sampler_runs": runs, "J": 100, "K": 100, "alpha": 1.0}
     raw = {"random": {m: q_rand[m].tolist() for m in MODELS},
            "mi": {m: q_mi[m].tolist() for m in MODELS},
            "on_isolated": {m: iso[m].tolist() for m in MODELS}}

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.parts.ransac import rotation_degrees
+
 
 def part_links(members: list[np.ndarray], point_links: np.ndarray, link_object: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -60,8 +62,6 @@ def true_positions(anchors: np.ndarray, links: np.ndarray, link_poses: np.ndarra
 def true_rotations(links: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
     """(N,) degrees each part's link turned between two sets of link poses (NaN where the
     link is -1)."""
-    from core.parts.ransac import rotation_degrees
-
     out = np.full(len(links), np.nan)
     ok = links >= 0
     R = after[links[ok], :3, :3] @ np.swapaxes(before[links[ok], :3, :3], -1, -2)

@@ -47,12 +47,15 @@ class VisualPrior:
     def __post_init__(self) -> None:
         if not (self.sigma > 0 and self.v > 0 and np.isfinite(self.sigma) and np.isfinite(self.v)):
             raise ValueError("visual prior sigma and v must be positive, finite variances")
-        _check_weight(self.weight)
+        check_weight(self.weight)
 
 
-def _check_weight(w: float) -> None:
+def check_weight(w: float) -> float:
+    """`w` if it is a valid weight of a spatial clue's log-likelihood, a number in (0, 10];
+    else ValueError."""
     if not (isinstance(w, (int, float)) and np.isfinite(w) and 0 < w <= 10):
-        raise ValueError("visual prior weight must be in (0, 10]")
+        raise ValueError("the clue's weight must be a number in (0, 10]")
+    return float(w)
 
 
 @dataclass(frozen=True)
@@ -73,7 +76,7 @@ class ShapePrior:
         if not (self.k0 > 0 and self.nu0 > 1 and self.psi > 0
                 and all(np.isfinite([self.k0, self.nu0, self.psi]))):
             raise ValueError("shape prior needs k0 > 0, nu0 > 1 and psi > 0, all finite")
-        _check_weight(self.weight)
+        check_weight(self.weight)
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,13 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.special import multigammaln
 
-from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior, sample_posterior
+from core.segmentation.gibbs import (
+    GibbsConfig,
+    ShapePrior,
+    VisualPrior,
+    check_weight,
+    sample_posterior,
+)
 from core.segmentation.interaction_log import InteractionLog
 
 
@@ -191,9 +197,7 @@ def load_prior(path: str | Path) -> VisualPrior | ShapePrior:
         raise ValueError(f"{path}: not a visual prior (format nudge.visual-prior/1)")
     clue = obj.get("clue", "compact")
     try:
-        weight = float(obj.get("weight", 1.0))
-        if not 0 < weight <= 10:
-            raise ValueError
+        weight = check_weight(float(obj.get("weight", 1.0)))
     except (TypeError, ValueError):
         raise ValueError(f"{path}: weight must be a number in (0, 10]") from None
     if clue == "shape":
@@ -284,13 +288,14 @@ def calibrate_weight(prior: VisualPrior | ShapePrior, logs: Sequence[Interaction
               and sum(g is not None for g in lg.ground_truth) >= 2]
     if not usable:
         raise ValueError("no labelled session with part positions to weigh the clue on")
-    if not weights or any(not 0 < w <= 10 for w in weights):
-        raise ValueError("weights must be numbers in (0, 10]")
+    if not weights:
+        raise ValueError("no weights to choose from")
+    weights = [check_weight(w) for w in weights]
     seed = int(rng.integers(2**63))
     scores: dict[float, float] = {}
     for w in weights:
         r = np.random.default_rng(seed)
-        candidate = dataclasses.replace(prior, weight=float(w))
+        candidate = dataclasses.replace(prior, weight=w)
         total, n = 0.0, 0
         for lg in usable:
             steps = sorted(set(range(0, lg.n_steps + 1, max(1, every))) | {lg.n_steps})
