@@ -1,8 +1,14 @@
 """`nudge bench pipeline`: van Hoof et al. (2014) Sec. IV-B in simulation, from pixels.
 
-N scenes of four touching catalogue objects ("cluster4"), P random pushes each, with the real
-perception (`server.episode.SimEpisode`: rendering, fused cloud, parts, SIFT, RANSAC). The same
-logs are scored after every push by the Gibbs sampler, pairwise and rigid; an "oracle" column
+N scenes of four touching catalogue objects ("cluster4"), P pushes each, with the real
+perception (`robots.episodes.segmentation.SimEpisode`: rendering, fused cloud, parts, SIFT,
+RANSAC) and the episode's planned pushes, the ones the dashboard executes. `--policy random`
+(the paper's protocol, the default) pushes a random reachable part; `--policy mi` the part the
+dashboard would propose: `core.segmentation.belief.belief` with the session's seed streams
+(the scene's seed is the session's), so a session on the same scene and seed approves the
+same pushes. The log grows as a session's does (`InteractionLog.extend`), and the gibbs
+curve is what a session's `/quality` reports (`core.segmentation.belief.prefix_coassignment`
+with the scene's seed). The same logs are scored after every push by pairwise and rigid; an "oracle" column
 feeds the sampler the simulator's true movement of every born part instead of the tracker's,
 which shows what perception costs. Tracker figures against the simulator's truth: false and
 missed movement, loss rate and loss durations (the paper's Table I), part purity and drift of
@@ -27,6 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from core.parts.tracker import TrackerConfig
+from core.segmentation import belief as beliefs
 from core.segmentation.baselines import pairwise, rigid
 from core.segmentation.gibbs import GibbsConfig, sample_posterior
 from core.segmentation.interaction_log import UNSEEN, InteractionLog
@@ -45,6 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a tracker setting (core.parts.tracker.TrackerConfig), "
                              "e.g. --tracker segment_fit=false --tracker model_steps=3")
     parser.add_argument("--scene", default="cluster4")
+    parser.add_argument("--policy", choices=["random", "mi"], default="random",
+                        help="random pushes (Sec. IV-B) or the dashboard's proposals (mi)")
     parser.add_argument("--out", default="bench-out/pipeline")
 
 
@@ -74,23 +83,22 @@ def _override(cfg: TrackerConfig, items: list[str]) -> TrackerConfig:
     return dataclasses.replace(cfg, **changes)
 
 
-def _log(n: int, actions: list[int], rows: list[np.ndarray], born: np.ndarray,
-         positions: np.ndarray, gt: list[int | None], prov: dict[str, Any]) -> InteractionLog:
-    obs = np.full((len(rows), n), UNSEEN, np.int8)
-    for t, r in enumerate(rows):
-        obs[t, : len(r)] = r
-    return InteractionLog(n, np.asarray(actions, np.int64), obs, positions=positions, born=born,
-                          ground_truth=tuple(gt),
-                          provenance=prov)
-
-
-def _quality(log: InteractionLog, method: str, samples: int, rng: np.random.Generator
-             ) -> tuple[list[float], float]:
+def _quality(log: InteractionLog, method: str, samples: int, rng: np.random.Generator,
+             seed: int) -> tuple[list[float], float]:
+    """Fowlkes-Mallows after every prefix; gibbs as a session with root seed `seed` reports it
+    (its posterior streams), the oracle with `rng`."""
     out, secs = [], 0.0
+    labels = {i: v for i, v in enumerate(log.ground_truth or ()) if v is not None}
     for t in range(log.n_steps + 1):
         pre = log.prefix(t)
         t0 = time.perf_counter()
         if method == "gibbs":
+            C, _ = beliefs.prefix_coassignment(log, seed, samples, t)
+            secs += time.perf_counter() - t0
+            fm = beliefs.fowlkes_mallows_at(C, labels, log.born_by(t))
+            out.append(float("nan") if fm is None else fm)
+            continue
+        if method == "oracle":
             C = sample_posterior(pre, GibbsConfig(n_samples=samples), rng).coassignment()
         elif method == "pairwise":
             C = pairwise(pre)
@@ -118,7 +126,7 @@ def _loss_runs(lost: np.ndarray) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    from server.episode import SimEpisode
+    from robots.episodes.segmentation import SimEpisode
 
     if args.scenes < 1 or args.pushes < 1 or args.samples < 1 or not args.radius > 0:
         raise ValueError("scenes, pushes, samples and radius must be positive")
@@ -128,19 +136,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    try:
-        from server.version import code_version
+    from core.provenance import code_version
 
-        version = code_version()
-    except ImportError:
-        version = "unknown"
+    version = code_version()
     policy_seq, sampler_seq = np.random.SeedSequence(args.seed).spawn(2)
     policy_rng = np.random.default_rng(policy_seq)
     sampler_rng = np.random.default_rng(sampler_seq)
     methods = ("gibbs", "pairwise", "rigid", "oracle")
     curves: dict[str, list[list[float]]] = {m: [] for m in methods}
     stage: dict[str, list[float]] = {"render": [], "perceive": [], "plan": [], "push": [],
-                                     "infer": []}
+                                     "infer": [], "select": []}
     counts = {"false": 0, "still_seen": 0, "missed": 0, "moved_seen": 0, "lost": 0,
               "tracked": 0, "refused": 0}
     runs: list[int] = []
@@ -155,28 +160,35 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         ep = SimEpisode(args.scene, scene_seed, tracker=tracker_cfg)
         try:
             first = ep.reset()
-            actions: list[int] = []
-            rows: list[np.ndarray] = []
+            log = InteractionLog(first.n_parts, np.zeros(0, np.int64),
+                                 np.zeros((0, first.n_parts), np.int8), positions=first.positions)
             oracle: list[np.ndarray] = []
             for _ in range(args.pushes):
-                info = ep.parts()
-                cand = np.flatnonzero(info["reachable"])
-                if len(cand) == 0:
+                view = ep.parts()
+                born = log.born_by(log.n_steps)
+                cand = [i for i in range(log.n_parts) if born[i] and view.plans[i] is not None]
+                if not cand:
                     break
-                part = int(policy_rng.choice(cand))
+                if args.policy == "mi":
+                    t0 = time.perf_counter()
+                    b = beliefs.belief(log, scene_seed, args.samples, cand)
+                    stage["select"].append(time.perf_counter() - t0)
+                    part = b.gains[0][0]
+                else:
+                    part = int(policy_rng.choice(cand))
                 try:
-                    res = ep.push(part)
+                    res = ep.push(view.plans[part])
                 except ValueError:
                     counts["refused"] += 1
                     bar.update(1)
                     continue
-                actions.append(part)
-                o = np.asarray(res["observed"], np.int8)
-                rows.append(o)
-                tm = ep.true_moved.astype(np.int8)
-                born_now = ep.tracker.born == ep.tracker.n_steps
+                log = log.extend(res.action, res.observed, res.n_parts, res.positions)
+                o = log.observed[-1]
+                tm = np.full(log.n_parts, UNSEEN, np.int8)
+                tm[: len(ep.true_moved)] = ep.true_moved.astype(np.int8)
+                born_now = log.born == log.n_steps
                 tm[born_now] = UNSEEN
-                known = np.asarray(ep._truth["links"]) >= 0
+                known = np.asarray(ep._truth["links"])[: log.n_parts] >= 0
                 tm[~known] = UNSEEN
                 oracle.append(tm)
                 for k in ("render", "perceive", "plan", "push"):
@@ -207,10 +219,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             d_found = d[found]
             drift_found.append(float(np.mean(d_found > 0.03)) if len(d_found)
                                else float("nan"))
-            if not actions:
+            if log.n_steps == 0:
                 continue
             gt = ep.ground_truth()
             prov = {"code_version": version, "seed": scene_seed, "scene": args.scene,
+                    "policy": args.policy,
                     "settings": {"part_radius": args.radius,
                                  "movement_threshold": tracker_cfg.move_threshold,
                                  "movement_rotation_deg": tracker_cfg.move_rotation,
@@ -219,21 +232,23 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                             ep.robot.config.camera.height],
                                  "views": len(ep.robot.config.views),
                                  "renderer": "pybullet TinyRenderer"}}
-            log = _log(n, actions, rows, ep.tracker.born, ep.tracker.positions, gt, prov)
-            olog = _log(n, actions, oracle, ep.tracker.born, ep.tracker.positions, gt,
-                        {**prov, "oracle": True})
+            n = log.n_parts
+            log = dataclasses.replace(log.with_ground_truth(gt[:n]), provenance=prov)
+            orows = np.full((log.n_steps, n), UNSEEN, np.int8)
+            for t, r in enumerate(oracle):
+                orows[t, : len(r)] = r
+            olog = dataclasses.replace(log, observed=orows, provenance={**prov, "oracle": True})
             lost = (log.observed == UNSEEN) & (np.arange(log.n_steps)[:, None] >= log.born)
             runs += _loss_runs(lost)
             log.dump(out / "logs" / f"scene_{s:02d}.json")
             olog.dump(out / "logs" / f"scene_{s:02d}_oracle.json")
             for m in methods:
-                q, secs = _quality(olog if m == "oracle" else log,
-                                   "gibbs" if m == "oracle" else m, args.samples, sampler_rng)
+                q, secs = _quality(olog if m == "oracle" else log, m, args.samples, sampler_rng,
+                                   scene_seed)
                 q = q + [q[-1]] * (args.pushes + 1 - len(q))
                 curves[m].append(q)
                 if m == "gibbs":
                     stage["infer"].append(secs)
-            del first
         finally:
             ep.close()
     bar.close()
@@ -243,7 +258,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if a.size == 0:
             continue
         se = a.std(axis=0, ddof=1) / np.sqrt(len(a)) if len(a) > 1 else np.zeros(a.shape[1])
-        summary_curves[m] = {"mean": a.mean(axis=0).round(4).tolist(), "se": se.round(4).tolist()}
+        summary_curves[m] = {"mean": np.nanmean(a, axis=0).round(4).tolist(),
+                             "se": np.nan_to_num(se).round(4).tolist()}
 
     def reach(m: str) -> float | None:
         if m not in summary_curves:
@@ -273,6 +289,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     result = {
         "experiment": "pipeline",
         "config": {"scenes": args.scenes, "pushes": args.pushes, "seed": args.seed,
+                   "policy": args.policy,
                    "samples": args.samples, "radius": args.radius, "scene": args.scene,
                    "segments": not args.plain, "code_version": version,
                    "tracker": tracker_cfg.to_dict()},

@@ -466,7 +466,7 @@ def _run(args: argparse.Namespace, methods: list[str]) -> dict[str, Any]:
     plots = _plots(out, curves, per_object, planned_vps, names, args.objects)
 
     try:
-        from server.version import code_version
+        from core.provenance import code_version
 
         version = code_version()
     except Exception:  # provenance is best effort

@@ -13,7 +13,7 @@ import numpy as np
 
 
 def code_version() -> str:
-    from server.version import code_version as version
+    from core.provenance import code_version as version
 
     return version()
 

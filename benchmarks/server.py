@@ -61,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cycle", type=float, default=0.05, help="3-D view sample cycling, s")
     parser.add_argument("--drive", type=float, default=15.0,
                         help="changes of the view's colouring per second requested over REST (0: none)")
-    parser.add_argument("--robot", default="server.synthetic_episode:dense_episode")
+    parser.add_argument("--robot", default="robots.episodes.synthetic:dense_episode")
     parser.add_argument("--mode", choices=["auto", "paused"], default="auto",
                         help="paused: the same readers with the session idle (a baseline)")
     parser.add_argument("--seed", type=int, default=0)
@@ -320,7 +320,7 @@ def _plots(out: Path, lat_ms: np.ndarray, upd_t: np.ndarray) -> list[str]:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import httpx
 
-    from server.version import code_version
+    from core.provenance import code_version
 
     if args.seconds < 1 or args.readers < 1:
         raise ValueError("--seconds and --readers must be at least 1")

@@ -1,5 +1,6 @@
 """The worlds the experiments push in: the synthetic scenes of `core.segmentation.synthetic`
-or the pybullet robot with the part tracker (`server.episode`), behind one small interface.
+or the pybullet robot with the part tracker (`robots.episodes.segmentation`), behind one small
+interface.
 
 A world knows its interaction log so far, which parts can be pushed, and the ground truth
 (evaluation only); it can push a part, apply the scene's operator move (not a push: no step
@@ -9,15 +10,14 @@ is logged), and save and restore its state so that two policies can start from t
 from __future__ import annotations
 
 import copy
-from dataclasses import replace
 from typing import Any, Protocol
 
 import numpy as np
 
 from core.segmentation.gibbs import GibbsConfig, Posterior, sample_posterior
-from core.segmentation.interaction_log import UNSEEN, InteractionLog
+from core.segmentation.interaction_log import InteractionLog
 from core.segmentation.movement import Rates
-from core.segmentation.policy import expected_observable, random_push, rank_pushes
+from core.segmentation.policy import random_push, rank_pushes
 from core.segmentation.synthetic import SyntheticConfig, SyntheticScene
 
 #: Experiment layouts: synthetic settings and the pybullet scene of the same layout.
@@ -65,51 +65,40 @@ class SyntheticWorld:
 
 
 class SimWorld:
-    """The pybullet robot through the server's segmentation episode (in this process)."""
+    """The pybullet robot through the segmentation episode the dashboard drives (in this
+    process): the same plans, the same log growth (`InteractionLog.extend`)."""
 
     def __init__(self, layout: str, seed: int) -> None:
-        from server.episode import SimEpisode
+        from robots.episodes.segmentation import SimEpisode
 
         self.episode = SimEpisode(scene=LAYOUTS[layout][1], seed=seed)
         first = self.episode.reset()
-        self._log = InteractionLog(first["n_parts"], np.zeros(0, np.int64),
-                                   np.zeros((0, first["n_parts"]), np.int8),
-                                   positions=np.asarray(first["positions"]))
-
-    def _grow(self, result: dict[str, Any], born: int) -> None:
-        """Parts the episode found in this observation enter the log, born at `born`."""
-        n_old, n_new = self._log.n_parts, int(result["n_parts"])
-        if n_new == n_old:
-            return
-        pos = np.asarray(result["positions"], float)
-        log = self._log
-        self._log = replace(
-            log, n_parts=n_new,
-            observed=np.concatenate([log.observed, np.full((log.n_steps, n_new - n_old), UNSEEN,
-                                                           np.int8)], axis=1),
-            positions=np.concatenate([log.positions, pos[n_old:n_new]]),
-            born=np.concatenate([log.born, np.full(n_new - n_old, born)]),
-            ground_truth=None)
+        self._log = InteractionLog(first.n_parts, np.zeros(0, np.int64),
+                                   np.zeros((0, first.n_parts), np.int8),
+                                   positions=first.positions)
+        self._view = self.episode.parts()
 
     def log(self) -> InteractionLog:
         truth = self.episode.ground_truth()
         return self._log.with_ground_truth(truth[: self._log.n_parts])
 
     def candidates(self) -> np.ndarray:
-        return np.flatnonzero(self.episode.parts()["reachable"][: self._log.n_parts])
+        return np.flatnonzero(self._view.reachable[: self._log.n_parts])
 
     def push(self, part: int) -> None:
-        result = self.episode.push(int(part))
-        n_old = self._log.n_parts
-        self._grow(result, self._log.n_steps + 1)
-        row = np.asarray(result["observed"][: self._log.n_parts], np.int8)
-        row[n_old:] = UNSEEN  # revealed by this push: they exist once it is done
-        self._log = self._log.append(int(part), row)
+        plan = self._view.plans[int(part)]
+        if plan is None:
+            raise ValueError(f"part {part} has no planned push")
+        out = self.episode.push(plan)
+        self._log = self._log.extend(out.action, out.observed, out.n_parts, out.positions)
+        self._view = self.episode.parts()
 
     def operator_move(self) -> None:
         # cluster3_far2 scripts one move per far object
         for _ in range(2):
-            self._grow(self.episode.rescan(), self._log.n_steps)
+            out = self.episode.rescan()
+            self._log = self._log.extend(None, out.observed, out.n_parts, out.positions)
+        self._view = self.episode.parts()
 
     def save(self) -> Any:
         return (self.episode.save_scene(), self._log)
@@ -117,6 +106,7 @@ class SimWorld:
     def restore(self, state: Any) -> None:
         self.episode.restore_scene(state[0])
         self._log = state[1]
+        self._view = self.episode.parts()
 
     def close(self) -> None:
         self.episode.close()
@@ -167,6 +157,6 @@ def choose(policy: str, world: World, post: Posterior | None, rng: np.random.Gen
     if policy == "mi":
         if post is None:
             raise ValueError("the mutual-information policy needs the posterior")
-        best = rank_pushes(post, cand, rng, observable=expected_observable(world.log()))[0]
+        best = rank_pushes(post, world.log(), cand, rng)[0]
         return best.part, best.gain
     raise ValueError(f"unknown policy {policy!r}")

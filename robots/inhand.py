@@ -325,7 +325,7 @@ def _plain(d: dict[str, Any]) -> dict[str, Any]:
 
 def _code_version() -> str:
     try:
-        from server.version import code_version
+        from core.provenance import code_version
 
         return code_version()
     except Exception:  # provenance must never stop teaching

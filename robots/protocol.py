@@ -5,7 +5,7 @@ config file (`RobotConfig.load`), and is wrapped in the segmentation episode the
 drives: a module with a factory
 
     def make_episode(scene=None, seed=0, **_):
-        return server.episode.RobotEpisode(MyDriver(RobotConfig.load("robot.json")),
+        return robots.episodes.segmentation.RobotEpisode(MyDriver(RobotConfig.load("robot.json")),
                                            scene or "real", seed)
 
 is named on the command line as `nudge serve --robot package.module:make_episode`.

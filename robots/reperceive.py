@@ -77,7 +77,7 @@ def reperceive(folder: str, radius: float | None = None, seed: int | None = None
                                          "ransac_iterations": cfg.ransac_iterations},
                             "source": meta, "time": time.time()}
     try:
-        from server.version import code_version
+        from core.provenance import code_version
 
         prov["code_version"] = code_version()
     except ImportError:  # the server package is optional here

@@ -19,12 +19,12 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
+from core.provenance import code_version
 from server.db import Store
 from server.robot_process import RobotError
 from server.routers import actions, labels, live, sessions, visual_prior
 from server.sessions import Refused, SessionManager
 from server.settings import Settings
-from server.version import code_version
 
 log = logging.getLogger("nudge.app")
 #: request bodies above this are refused (413) before they are parsed
@@ -76,7 +76,7 @@ def create_app(settings: Settings) -> FastAPI:
             viewer.start()
             app.state.viewer = viewer
         await manager.restore()
-        if settings.default_session and not manager.sessions and manager.robot.factory is not None:
+        if settings.default_session and not manager.sessions and manager.robot.factory("segmentation") is not None:
             await manager.create("segmentation", None, None, "manual")
         app.state.lag = LoopLag()
         probe = asyncio.create_task(app.state.lag.run())

@@ -22,6 +22,7 @@ BENCHES = {
     "selection": "benchmarks.selection",
     "visual": "benchmarks.visual",
     "server": "benchmarks.server",
+    "operator": "benchmarks.operator",
 }
 
 

@@ -13,14 +13,17 @@ def serve(args: Any) -> int:
     not given). Bad settings raise ValueError (exit status 2)."""
     import uvicorn
 
+    from robots.episodes import SEGMENTATION_EPISODES, check_scene
     from server.app import create_app
-    from server.sessions import ROBOT_FACTORIES
 
     settings: Settings = settings_from_args(args)
-    if settings.robot not in ROBOT_FACTORIES and settings.robot != "none" and ":" not in settings.robot:
+    if settings.robot not in SEGMENTATION_EPISODES and settings.robot != "none" and ":" not in settings.robot:
         raise ValueError(
             f"unknown robot {settings.robot!r}: use 'sim', 'synthetic', 'none' or 'module:Factory'"
         )
+    if settings.robot != "none":
+        # an unknown --scene is refused now, not when the first session starts the robot
+        check_scene(SEGMENTATION_EPISODES.get(settings.robot, settings.robot), settings.scene)
     settings, generated = settings.with_token()
     app = create_app(settings)
     host = settings.host

@@ -36,7 +36,8 @@ class _Out(BaseModel):
 
 
 class SessionCreate(_In):
-    """A new session; the robot is only started when the session first needs it."""
+    """A new session. Its scene is checked at once (422 for one the robot would not build);
+    the robot then starts in the background."""
 
     kind: Kind = "segmentation"
     scene: SceneName | None = None
@@ -54,14 +55,16 @@ class Override(_In):
     """The operator's own action.
 
     segmentation: `part` (an id) and optionally `direction` (unit vector, robot frame; default
-    the part's estimated surface normal). recognition: `viewpoint` [elevation, azimuth] in
-    degrees, elevation in [-90, 90].
+    into the part's visible surface, against its estimated outward normal). recognition:
+    `viewpoint` [elevation, azimuth] in degrees, the elevation the polar angle of
+    `core.recognition.view_sphere` (0..180, 0 along the hand's z axis).
     """
 
     part: Annotated[int, Field(ge=0, le=1_000_000)] | None = None
     direction: tuple[float, float, float] | None = None
     viewpoint: tuple[
-        Annotated[float, Field(ge=-90.0, le=90.0)], Annotated[float, Field(ge=-360.0, le=360.0)]
+        Annotated[float, Field(ge=0.0, le=180.0, description="elevation: polar angle, degrees")],
+        Annotated[float, Field(ge=-360.0, le=360.0, description="azimuth, degrees")],
     ] | None = None
 
 
@@ -144,7 +147,7 @@ class SessionOut(_Out):
     n_parts: int = Field(description="parts known so far (0 before the robot first looked)")
     source: Literal["robot", "import"]
     robot_started: bool
-    status: Literal["idle", "thinking", "acting", "error"]
+    status: Literal["idle", "starting", "thinking", "acting", "error"]
     error: str | None
     labelled: int
     operator_pages: int
@@ -153,13 +156,31 @@ class SessionOut(_Out):
         default=None, description="the spatial clue this session's sampler uses (fixed when it was made)")
 
 
+class PlanOut(_Out):
+    """A planned push, executed exactly as planned when its proposal is approved."""
+
+    start: list[float] = Field(description="the rod tip before the push, m, robot frame")
+    direction: list[float] = Field(description="unit, in the table plane, robot frame")
+    distance: float = Field(description="how far the rod travels from start, m")
+
+
 class Candidate(_Out):
-    """A possible action with its expected information gain (mutual information, nats)."""
+    """A possible action with its expected information gain (mutual information, nats).
+
+    segmentation: `part` and its planned push (`plan`; `direction` repeats the plan's);
+    recognition: `viewpoint` [elevation (polar, 0..180), azimuth] degrees."""
 
     part: int | None = None
+    plan: PlanOut | None = None
     direction: list[float] | None = None
     viewpoint: list[float] | None = None
     gain: float
+
+
+class FailedProposal(_Out):
+    proposal_id: str
+    target: Candidate
+    reason: str | None = Field(description="why the robot did not execute it")
 
 
 class ProposalOut(_Out):
@@ -168,7 +189,11 @@ class ProposalOut(_Out):
     made_at_step: int = Field(description="n_steps when it was made; stale once a step is done")
     target: Candidate
     alternatives: list[Candidate] = Field(description="the runners-up, best first")
-    status: Literal["open", "used", "rejected", "stale"]
+    status: Literal["open", "used", "rejected", "stale", "failed"]
+    reason: str | None = Field(None, description="why it failed (status failed)")
+    failed: list[FailedProposal] = Field(
+        default_factory=list,
+        description="the proposals of this state the robot refused or failed on, newest first")
 
 
 class StepOut(_Out):
@@ -177,6 +202,7 @@ class StepOut(_Out):
     action: int | None = Field(description="pushed part (segmentation) or None (rescan)")
     viewpoint: list[float] | None = None
     direction: list[float] | None = None
+    plan: PlanOut | None = Field(None, description="segmentation: the push executed")
     observed: list[int | None] = Field(description="1 moved, 0 still, null not seen")
     new_parts: list[int]
     proposal_id: str | None
@@ -194,7 +220,8 @@ class PartOut(_Out):
     id: int
     centre: list[float] | None
     normal: list[float] | None
-    reachable: bool
+    reachable: bool = Field(description="a push is planned for it (`plan`)")
+    plan: PlanOut | None = None
     found: bool
     born: int
     label: int | str | None

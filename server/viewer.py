@@ -8,8 +8,9 @@ What it shows (one session at a time, the focused one):
   events, so the spheres are the picking handles; a click selects that part on the page,
   and a shift-drag rectangle selects every part whose centre it encloses (projected with the
   client's camera on the server);
-- the proposed push as an arrow towards the part along the push direction, labelled with
-  its expected information gain, and the runners-up as thinner grey arrows;
+- the proposed push as an arrow from its planned start along its planned direction (the
+  push the robot executes on approval), labelled with its expected information gain, and
+  the runners-up as thinner grey arrows;
 - the robot base frame and, when the episode reports them, the camera frustums;
 - for recognition sessions, the view sphere with particles coloured by object hypothesis
   and sized by weight (when the session supplies them, see `Snapshot.particles`).
@@ -68,7 +69,8 @@ class Snapshot:
     clouds: per part (M_i, 3) float32 metres, robot frame (empty list if the episode gives none);
     centres: (N, 3) metres; samples: (S, N) posterior samples of the labels; consensus (N,);
     uncertainty (N,) in [0, 1]; arrows: the proposed push first, then the runners-up, each
-    (part, direction (3,) unit, gain in nats); cameras: (C, 4, 4) T_robot_camera;
+    (part, planned start (3,) m, direction (3,) unit, gain in nats); cameras: (C, 4, 4)
+    T_robot_camera;
     particles: recognition only, (P, 3) unit viewpoints, (P,) object index, (P,) weights."""
 
     session_id: str
@@ -79,7 +81,7 @@ class Snapshot:
     samples: np.ndarray
     consensus: np.ndarray
     uncertainty: np.ndarray
-    arrows: list[tuple[int, np.ndarray, float]]
+    arrows: list[tuple[int, np.ndarray, np.ndarray, float]]
     cameras: np.ndarray | None = None
     particles: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     selected: int | None = None
@@ -88,34 +90,34 @@ class Snapshot:
 
 def snapshot_of(session: Any, selected: int | None = None) -> Snapshot:
     """A Snapshot of a `server.sessions.Session` (call on the loop that owns the session)."""
-    info = session.parts_info or {}
     n = session.n_parts
+    view = getattr(session, "view", None)
+    log_ = getattr(session, "log", None)
     centres = np.zeros((n, 3))
-    got = info.get("centres")
-    if got is not None and len(got):
-        c = np.asarray(got, float).reshape(-1, 3)[:n]
+    if view is not None and view.n_parts:
+        c = np.asarray(view.centres, float).reshape(-1, 3)[:n]
         centres[: len(c)] = c
-    elif session.log is not None and session.log.positions is not None:
-        centres = np.asarray(session.log.positions, float)
-    clouds = [np.asarray(c, np.float32).reshape(-1, 3) for c in (info.get("clouds") or [])][:n]
-    b = session.belief
+    elif log_ is not None and log_.positions is not None:
+        centres = np.asarray(log_.positions, float)
+    clouds = [np.asarray(c, np.float32).reshape(-1, 3) for c in getattr(session, "clouds", ())][:n]
+    b = getattr(session, "belief", None)
     if b is not None and len(b.consensus) == n:
         samples, consensus, unc = b.samples, b.consensus, np.nan_to_num(b.uncertainty, nan=1.0)
     else:
         samples = np.arange(n)[None, :]
         consensus = np.arange(n)
         unc = np.ones(n)
-    arrows: list[tuple[int, np.ndarray, float]] = []
+    arrows: list[tuple[int, np.ndarray, np.ndarray, float]] = []
     prop = session.proposal
-    if prop is not None and prop.status == "open":
+    if session.kind == "segmentation" and prop is not None and prop.status == "open":
         for cand in prop.ranked[prop.index : prop.index + 1 + session.settings.alternatives]:
-            part = cand.get("part")
-            if part is None or not 0 <= part < n:
+            part, plan = cand.get("part"), cand.get("plan")
+            if part is None or plan is None or not 0 <= part < n:
                 continue
-            d = cand.get("direction")
-            d = np.asarray(d if d is not None else [1.0, 0.0, 0.0], float)
-            arrows.append((int(part), d / max(float(np.linalg.norm(d)), 1e-9), float(cand["gain"])))
-    cams = info.get("cameras")
+            d = np.asarray(plan["direction"], float)
+            arrows.append((int(part), np.asarray(plan["start"], float),
+                           d / max(float(np.linalg.norm(d)), 1e-9), float(cand["gain"])))
+    cams = None if view is None or not len(view.cameras) else np.asarray(view.cameras, float)
     particles = getattr(session, "view_particles", None)
     return Snapshot(
         session_id=session.id,
@@ -127,7 +129,7 @@ def snapshot_of(session: Any, selected: int | None = None) -> Snapshot:
         consensus=np.asarray(consensus),
         uncertainty=np.asarray(unc, float),
         arrows=arrows,
-        cameras=None if cams is None else np.asarray(cams, float).reshape(-1, 4, 4),
+        cameras=None if cams is None else cams.reshape(-1, 4, 4),
         particles=particles() if callable(particles) else None,
         selected=selected,
         labels=dict(session.labels),
@@ -346,6 +348,13 @@ class Viewer:
                 self._particle_clouds = []
                 self._draw_base()
             return
+        if old is not None and old.session_id != snap.session_id:
+            # another session's drawing (frustums, arrows, particles) must not stay on screen
+            scene.reset()
+            self._cloud, self._handles, self._drawn = None, [], None
+            self._particle_clouds = []
+            self._draw_base()
+            old = None
         same_geometry = (
             old is not None
             and old.session_id == snap.session_id
@@ -460,19 +469,19 @@ class Viewer:
             scene.add_label("/proposal/gain", "", visible=False)
             return
         segs, cols = [], []
-        for rank, (part, d, _gain) in enumerate(snap.arrows):
-            tip = snap.centres[part] - 0.015 * d
-            tail = tip - (0.10 if rank == 0 else 0.06) * d
-            segs.append([tail, tip])
+        for rank, (_part, start, d, _gain) in enumerate(snap.arrows):
+            # from where the rod starts to where the planned push ends
+            length = 0.10 if rank == 0 else 0.07
+            segs.append([start, start + length * d])
             cols.append([255, 60, 0] if rank == 0 else [170, 170, 170])
         scene.add_arrows(
             "/proposal/arrows", points=np.asarray(segs, np.float32), colors=np.asarray(cols, np.uint8),
             shaft_radius=0.004, head_radius=0.01, head_length=0.02,
         )
-        part, d, gain = snap.arrows[0]
+        part, start, d, gain = snap.arrows[0]
         scene.add_label(
             "/proposal/gain", f"push {part}: {gain:.3f} nats",
-            position=tuple(float(x) for x in snap.centres[part] - 0.12 * d),
+            position=tuple(float(x) for x in start - 0.02 * d),
         )
 
     def _draw_cameras(self, snap: Snapshot) -> None:

@@ -1,14 +1,16 @@
 """Where to put the rod to push a part (van Hoof et al. 2014, Sec. IV-A: "pushing the selected
 part near its center in a direction based on its estimated surface normal", about 6 cm).
 
-The push goes into the surface: along the part's normal reversed, in the table plane. A part
+The push goes into the surface: along the part's normal reversed, in the table plane (so that
+direction . normal < 0 for every part with a side normal). A part
 on a top face (normal near vertical) has no such direction; it is pushed from the outside of
 the scene towards the scene's centre instead (a deviation the paper does not need to state:
 its robot could push down on tops). The rod starts in free space: the start walks back from
 the centre against the push direction until the rod's column holds no cloud point, then
 keeps a gap; the rod then travels the gap plus the push distance. When that way out is much
 longer than another direction's (the part is behind another object, which the rod would push
-instead), the direction with the shortest way out is taken.
+instead), the direction with the shortest way out is taken among those still into the
+surface (within about 75 degrees of the reversed normal).
 """
 
 from __future__ import annotations
@@ -56,10 +58,12 @@ def plan_push(
         d[2] = 0.0
         if np.linalg.norm(d) < 1e-6:
             raise ValueError("a vertical direction cannot push along the table")
-    else:
+    into_surface = False
+    if direction is None:
         d = -np.asarray(normal, float).reshape(3).copy()
         d[2] = 0.0
-        if np.linalg.norm(d) < 0.35 * max(np.linalg.norm(normal), 1e-9):
+        into_surface = np.linalg.norm(d) >= 0.35 * max(np.linalg.norm(normal), 1e-9)
+        if not into_surface:
             d = (pts.mean(axis=0) if len(pts) else centre) - centre
             d[2] = 0.0
             if np.linalg.norm(d) < 1e-3:
@@ -85,13 +89,18 @@ def plan_push(
         # A part behind another object cannot be pushed from that side: the rod would push
         # the object in front. Of the normal direction and eight others, take the one with
         # the shortest way out to free space (the normal's if it is within 2 cm of it).
+        # Only directions into the visible surface are offered (pushing from behind would
+        # take the rod round the object and push it towards the camera).
         angles = np.deg2rad(np.arange(0, 360, 45))
         us = np.r_[d[None], np.c_[np.cos(angles), np.sin(angles), np.zeros(8)]]
+        if into_surface:
+            us = np.r_[d[None], us[1:][us[1:] @ d > 0.25]]
         walks = walk(us)
         s_d = float(walks[0])
-        k = 1 + int(np.argmin(walks[1:]))
-        if walks[k] + 0.02 < s_d:
-            d, s_d = us[k], float(walks[k])
+        if len(us) > 1:
+            k = 1 + int(np.argmin(walks[1:]))
+            if walks[k] + 0.02 < s_d:
+                d, s_d = us[k], float(walks[k])
     else:
         s_d = float(walk(d[None])[0])
     if not np.isfinite(s_d):

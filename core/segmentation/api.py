@@ -11,8 +11,8 @@ import numpy as np
 from core.segmentation import baselines
 from core.segmentation.gibbs import GibbsConfig, Posterior, VisualPrior, sample_posterior
 from core.segmentation.interaction_log import InteractionLog
-from core.segmentation.mutual_information import mutual_information
 from core.segmentation.partitions import majority_components
+from core.segmentation.policy import rank_pushes
 from core.segmentation.quality import fowlkes_mallows
 
 Method = Literal["gibbs", "pairwise", "rigid"]
@@ -72,6 +72,7 @@ def segment(
     if with_mutual_information:
         mi = np.full(log.n_parts, np.nan)
         born = np.flatnonzero(post.active)
-        if len(born):
-            mi[born] = mutual_information(post, born, rng, n_obs=n_obs, n_seg=n_seg)
+        # the dashboard's ranking (expected-observable rule included), scattered per part
+        for r in rank_pushes(post, log, born, rng, n_obs=n_obs, n_seg=n_seg):
+            mi[r.part] = r.gain
     return Segmentation(co, post.consensus(), mi, quality(log, co), post)

@@ -90,6 +90,51 @@ class InteractionLog:
             observed=np.concatenate([self.observed, obs], axis=0),
         )
 
+    def extend(self, action: int | None, observed: np.ndarray | list[int], n_parts: int,
+               positions: np.ndarray | list[list[float]] | None = None) -> InteractionLog:
+        """The log after one observation: the one way a log grows (sessions, benchmarks).
+
+        Parts first found in this observation enter with the next ids (`n_parts` in all now;
+        `positions` (n_parts, 3) metres: where every part was first seen, the new ones'
+        rows are taken). After a push (`action` a part id) a step is appended: the new parts
+        exist once it is done (born = T + 1) and are unseen in its row. After a rescan
+        (`action` None: the scene changed by hand) no step is logged and the new parts are
+        born at T. `observed`: one value per part of the observation (1 moved, 0 still, -1
+        not seen), at most n_parts long; parts it does not cover are unseen."""
+        n_old, n_new = self.n_parts, int(n_parts)
+        if n_new < n_old:
+            raise ValueError(f"an observation cannot lose parts ({n_new} < {n_old})")
+        row = np.asarray(observed, np.int64).reshape(-1)
+        if len(row) > n_new:
+            raise ValueError(f"{len(row)} observations for {n_new} parts")
+        if row.size and not np.isin(row, (MOVED, STILL, UNSEEN)).all():
+            raise ValueError("observations must be 1 (moved), 0 (still) or -1 (not seen)")
+        log = self
+        if n_new > n_old:
+            extra = n_new - n_old
+            born_at = self.n_steps + (0 if action is None else 1)
+            pos = None
+            if self.positions is not None and positions is not None:
+                new_pos = np.asarray(positions, float).reshape(-1, 3)
+                if len(new_pos) < n_new:
+                    raise ValueError(f"positions for {len(new_pos)} parts, {n_new} expected")
+                pos = np.concatenate([self.positions, new_pos[n_old:n_new]], axis=0)
+            gt = None if self.ground_truth is None else tuple(self.ground_truth) + (None,) * extra
+            log = replace(
+                self, n_parts=n_new,
+                observed=np.concatenate(
+                    [self.observed, np.full((self.n_steps, extra), UNSEEN, np.int8)], axis=1),
+                born=np.concatenate([self.born, np.full(extra, born_at, np.int64)]),
+                positions=pos, ground_truth=gt)
+        if action is None:
+            return log
+        if not 0 <= int(action) < n_old:
+            raise ValueError(f"pushed part {action} is not a part of the log (0..{n_old - 1})")
+        full = np.full(n_new, UNSEEN, np.int8)
+        full[: len(row)] = row
+        full[n_old:] = UNSEEN
+        return log.append(int(action), full)
+
     def with_ground_truth(self, labels: list[Label | None] | None) -> InteractionLog:
         return replace(self, ground_truth=None if labels is None else tuple(labels))
 

@@ -19,20 +19,27 @@ class RankedPush:
 
 def rank_pushes(
     posterior: Posterior,
+    log: InteractionLog,
     candidates: np.ndarray | list[int],
     rng: np.random.Generator,
     *,
     n_obs: int = 100,
     n_seg: int = 100,
-    observable: np.ndarray | None = None,
 ) -> list[RankedPush]:
-    """Candidates sorted by expected information gain, best first (ties: lower part id).
-    `observable`: the parts the next observation is expected to see (`expected_observable`)."""
+    """The one ranking of pushes (the dashboard, `nudge segment` and every benchmark): the
+    candidates sorted by the mutual information between their push's outcome and the
+    segmentation (Sec. III-E, Eq. 3), best first; ties go to the lower part id. The outcome
+    counts only the parts the next observation is expected to see (`expected_observable`
+    of `log`, the log `posterior` was sampled from). A NaN gain is ranked last, as no gain."""
     cand = np.asarray(candidates, dtype=np.int64)
-    gains = mutual_information(posterior, cand, rng, n_obs=n_obs, n_seg=n_seg,
-                               observable=observable)
-    order = np.lexsort((cand, -gains))
-    return [RankedPush(int(cand[i]), float(gains[i])) for i in order]
+    if len(cand) == 0:
+        return []
+    gains = np.asarray(mutual_information(posterior, cand, rng, n_obs=n_obs, n_seg=n_seg,
+                                          observable=expected_observable(log)), float)
+    key = np.where(np.isfinite(gains), gains, -np.inf)
+    order = np.lexsort((cand, -key))
+    return [RankedPush(int(cand[i]), float(gains[i]) if np.isfinite(gains[i]) else 0.0)
+            for i in order]
 
 
 def expected_observable(log: InteractionLog) -> np.ndarray:

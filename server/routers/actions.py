@@ -6,14 +6,16 @@ from fastapi import APIRouter
 
 from server.deps import Operator, SessionDep
 from server.schemas import Override, ProposalDecision, ProposalOut, StepResult
-from server.sessions import Refused
+from server.sessions import RecognitionSession, Refused, SegmentationSession
 
 router = APIRouter(prefix="/api/sessions/{session_id}", tags=["actions"])
 
 
 @router.get("/proposal", response_model=ProposalOut)
 async def get_proposal(session: SessionDep) -> dict:
-    """The proposed action with its ranked alternatives (waits while the sampler runs)."""
+    """The proposed action with its ranked alternatives (waits while the sampler runs, and
+    while a start of the robot under way finishes). A read: it never starts or moves the
+    robot (409 when the robot has not looked yet and no start is under way)."""
     await session.current_proposal()
     out = session.proposal_json()
     assert out is not None
@@ -37,19 +39,21 @@ async def reject(body: ProposalDecision, session: SessionDep) -> dict | None:
 @router.post("/override", response_model=StepResult, dependencies=[Operator])
 async def override(body: Override, session: SessionDep) -> dict:
     """The operator's own action, executed now and logged as an override."""
-    if session.kind == "segmentation":
+    if isinstance(session, SegmentationSession):
         if body.viewpoint is not None:
             raise Refused(422, "segmentation overrides take `part` (and `direction`), not `viewpoint`")
         if body.part is None:
             raise Refused(422, "give `part`: the id of the part to push")
         direction = None if body.direction is None else list(body.direction)
-        step = await session.act("override", body.part, direction)
-    else:
+        step = await session.override(body.part, direction)
+    elif isinstance(session, RecognitionSession):
         if body.part is not None or body.direction is not None:
             raise Refused(422, "recognition overrides take `viewpoint` [elevation, azimuth], not `part`")
         if body.viewpoint is None:
-            raise Refused(422, "give `viewpoint`: [elevation, azimuth] in degrees")
-        step = await session.turn("override", list(body.viewpoint))
+            raise Refused(422, "give `viewpoint`: [elevation (polar, 0..180), azimuth] in degrees")
+        step = await session.override(list(body.viewpoint))
+    else:
+        raise Refused(409, f"{session.kind} sessions cannot be overridden")
     return {"session": session.state(), "step": step}
 
 
@@ -63,5 +67,7 @@ async def step(session: SessionDep) -> dict:
 @router.post("/rescan", response_model=StepResult, dependencies=[Operator])
 async def rescan(session: SessionDep) -> dict:
     """The scene was changed by hand: observe again, log no push (Sec. IV-C)."""
+    if not isinstance(session, SegmentationSession):
+        raise Refused(409, f"{session.kind} sessions cannot rescan")
     rec = await session.rescan()
     return {"session": session.state(), "step": rec}

@@ -11,10 +11,10 @@ from typing import Any
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse
 
+from core.provenance import code_version
 from server.deps import ManagerDep
 from server.schemas import ConfigOut, HealthOut, SessionOut, ViewFocus
 from server.sessions import Refused
-from server.version import code_version
 
 router = APIRouter(tags=["live"])
 WEB_DIR = Path(__file__).resolve().parent.parent.parent / "web"

@@ -6,13 +6,15 @@ from fastapi import APIRouter, Response
 
 from server.deps import ManagerDep, Operator, SessionDep
 from server.schemas import ModeChange, PartsOut, SessionCreate, SessionOut
+from server.sessions import SegmentationSession
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
 
 @router.post("", status_code=201, response_model=SessionOut, dependencies=[Operator])
 async def create_session(body: SessionCreate, manager: ManagerDep) -> dict:
-    """A new session; cheap (the robot starts on first use); 429 past the live limit."""
+    """A new session: its scene is checked (422 for an unknown one), then the robot starts in
+    the background (`status` "starting" until its first look); 429 past the live limit."""
     s = await manager.create(body.kind, body.scene, body.seed, body.mode)
     return s.state()
 
@@ -31,6 +33,15 @@ async def get_session(session: SessionDep) -> dict:
 async def delete_session(session: SessionDep, manager: ManagerDep) -> Response:
     await manager.delete(session.id)
     return Response(status_code=204)
+
+
+@router.post("/{session_id}/start", response_model=SessionOut, dependencies=[Operator])
+async def start(session: SessionDep) -> dict:
+    """Start the robot for this session (again, e.g. after a failed start or a restart of the
+    server) and answer once it has looked: the parts and planned pushes, or the planner's
+    viewpoints, are then current."""
+    await session.start_robot()
+    return session.state()
 
 
 @router.put("/{session_id}/mode", response_model=SessionOut, dependencies=[Operator])
@@ -56,7 +67,7 @@ async def reset_stop(session: SessionDep) -> dict:
 @router.get("/{session_id}/parts", response_model=PartsOut)
 async def parts(session: SessionDep) -> dict:
     """The parts known so far, with label, consensus object and uncertainty."""
-    ps = session.parts()
+    ps = session.parts() if isinstance(session, SegmentationSession) else []
     return {"parts": ps, "unlabelled": sum(1 for p in ps if p["label"] is None)}
 
 

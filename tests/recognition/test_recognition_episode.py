@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from server.recognition_episode import RecognitionEpisode, parse_scene
+from robots.episodes.recognition import RecognitionEpisode, parse_scene
 
 
 @pytest.fixture(scope="module")

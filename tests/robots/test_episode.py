@@ -1,4 +1,4 @@
-"""The simulated segmentation episode (server.episode) and re-perception of its recording."""
+"""The simulated segmentation episode (robots.episodes.segmentation) and re-perception of its recording."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from core.segmentation.interaction_log import InteractionLog
 from robots.reperceive import reperceive
 from server.cli import main
-from server.episode import SimEpisode, make_sim_episode
+from robots.episodes.segmentation import SimEpisode, make_sim_episode
 
 
 @pytest.fixture(scope="module")
@@ -154,7 +154,7 @@ class _ProtocolOnly:
 def test_episode_on_a_protocol_only_robot() -> None:
     from robots.config import RobotConfig
     from robots.sim import PybulletRobot
-    from server.episode import RobotEpisode
+    from robots.episodes.segmentation import RobotEpisode
 
     with PybulletRobot(RobotConfig().with_camera(width=320, height=240), "cluster4", 2) as r:
         ep = RobotEpisode(_ProtocolOnly(r), seed=2)

@@ -52,7 +52,7 @@ def test_mi_prefers_the_ambiguous_part():
     log = make_log(4, [(0, [1, 1, 0, 0]), (1, [1, 1, 0, 0])])
     rng = np.random.default_rng(0)
     post = sample_posterior(log, GibbsConfig(n_samples=2000), rng)
-    ranked = rank_pushes(post, [0, 1, 2, 3], rng, n_obs=2000, n_seg=2000)
+    ranked = rank_pushes(post, log, [0, 1, 2, 3], rng, n_obs=2000, n_seg=2000)
     assert {ranked[0].part, ranked[1].part} == {2, 3}
     assert ranked[0].gain >= ranked[-1].gain
 

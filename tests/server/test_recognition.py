@@ -9,7 +9,7 @@ import time
 
 from fastapi.testclient import TestClient
 
-from server.synthetic_episode import SyntheticRecognitionEpisode
+from robots.episodes.synthetic import SyntheticRecognitionEpisode
 
 AUTH = {"Authorization": "Bearer test-operator-token"}
 

@@ -10,7 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from server.synthetic_episode import SyntheticEpisode
+from robots.episodes.synthetic import SyntheticEpisode
 
 AUTH = {"Authorization": "Bearer test-operator-token"}
 
@@ -160,7 +160,7 @@ def test_override_direction_and_bad_parts(client: TestClient, session_id: str) -
 
 
 def test_push_outside_workspace_is_refused(make_client) -> None:
-    client = make_client(robot="server.synthetic_episode:narrow_episode")
+    client = make_client(robot="robots.episodes.synthetic:narrow_episode")
     sid = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
     _proposal(client, sid)  # starts the robot
     parts = client.get(f"/api/sessions/{sid}/parts").json()["parts"]
@@ -178,7 +178,7 @@ def test_push_outside_workspace_is_refused(make_client) -> None:
 def test_push_of_a_lost_part_is_refused(make_client) -> None:
     # A part the tracker did not find in the latest observation: shown as not found, not
     # proposed, and an override at it is refused without a step.
-    client = make_client(robot="server.synthetic_episode:lossy_episode")
+    client = make_client(robot="robots.episodes.synthetic:lossy_episode")
     sid = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
     lost: list[int] = []
     for _ in range(6):
@@ -278,7 +278,7 @@ def test_stop_is_latched_until_reset(client: TestClient, session_id: str) -> Non
 
 
 def test_stop_halts_the_push_under_way(make_client) -> None:
-    client = make_client(robot="server.synthetic_episode:slow_episode")
+    client = make_client(robot="robots.episodes.synthetic:slow_episode")
     sid = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
     p = _proposal(client, sid)
     with ThreadPoolExecutor(1) as pool:
@@ -446,7 +446,7 @@ def test_same_seed_same_proposal_in_a_worker_process(make_client, tmp_path) -> N
 
 
 def test_stop_on_any_session_halts_the_robot(make_client) -> None:
-    client = make_client(robot="server.synthetic_episode:slow_episode")
+    client = make_client(robot="robots.episodes.synthetic:slow_episode")
     busy = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
     other = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
     p = _proposal(client, busy)

@@ -1,4 +1,5 @@
-"""The code version recorded in provenance: `git describe` of the checkout, else the package's."""
+"""Provenance: the code version recorded in every log and benchmark JSON (`git describe` of the
+checkout, else the package's version)."""
 
 from __future__ import annotations
 

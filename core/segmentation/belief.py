@@ -1,6 +1,8 @@
-"""The beliefs behind a session: posterior samples, proposals ranked by information gain, and
-quality per log prefix. Blocking functions, run by the session in a worker thread: the
-sampler's and MI's compiled loops are `nogil`, so the event loop keeps serving meanwhile.
+"""The belief behind a segmentation session: posterior samples, the candidate pushes ranked by
+information gain, and quality per log prefix. The dashboard (in its compute worker) and the
+benchmarks that compare with it (`nudge bench pipeline --policy mi`) call these same
+functions with the same seed streams, so a session and a benchmark run on the same log
+rank the same pushes. Blocking; the sampler's and MI's compiled loops are `nogil`.
 
 Randomness: one root seed per session; the stream for the posterior after t actions is
 `SeedSequence(seed, spawn_key=(0, t))` and for mutual information `(1, t)`, so the posterior
@@ -16,6 +18,7 @@ import numpy as np
 
 from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior, sample_posterior
 from core.segmentation.interaction_log import InteractionLog
+from core.segmentation.policy import rank_pushes
 
 STREAM_POSTERIOR, STREAM_MI = 0, 1
 #: samples kept for the 3-D view's cycling colouring
@@ -55,8 +58,8 @@ def belief(
     candidates: list[int] | None,
     visual: VisualPrior | ShapePrior | None = None,
 ) -> Belief:
-    """Posterior after the whole log, and (if `candidates`) the parts ranked by the mutual
-    information between their push's outcome and the segmentation (the paper's Eq. 3);
+    """Posterior after the whole log, and (if `candidates`) the parts ranked by
+    `core.segmentation.policy.rank_pushes` (Eq. 3 with the expected-observable rule);
     `visual` multiplies in the spatial clue (Sec. III-D)."""
     t0 = time.perf_counter()
     t = log.n_steps
@@ -64,18 +67,8 @@ def belief(
                             visual=visual)
     gains: list[tuple[int, float]] = []
     if candidates:
-        from core.segmentation.mutual_information import mutual_information
-
-        cand = np.asarray(candidates, np.int64)
-        from core.segmentation.policy import expected_observable
-
-        mi = np.asarray(mutual_information(post, cand, stream(seed, STREAM_MI, t),
-                                           observable=expected_observable(log)), float)
-        # A NaN gain would make the ranking arbitrary: treat it as no gain, ranked last;
-        # ties go to the lower part id (as core.segmentation.policy.rank_pushes).
-        key = np.where(np.isfinite(mi), mi, -np.inf)
-        order = np.lexsort((cand, -key))
-        gains = [(int(cand[i]), float(mi[i]) if np.isfinite(mi[i]) else 0.0) for i in order]
+        ranked = rank_pushes(post, log, candidates, stream(seed, STREAM_MI, t))
+        gains = [(r.part, r.gain) for r in ranked]
     labels = np.asarray(post.labels)
     step = max(1, len(labels) // VIEW_SAMPLES)
     return Belief(

@@ -1,9 +1,8 @@
-"""A robot-free segmentation episode: a table of rigid objects, each cut into parts.
+"""Robot-free episodes: a table of rigid objects cut into parts, and objects recognised by turning.
 
-It speaks the episode protocol of `server.sessions` (reset / parts / push / rescan /
-ground_truth / save_scene / restore_scene / stop / reset_stop) without pybullet, so the
-service runs (`nudge serve --robot synthetic`) and its tests are fast where the question is
-the service and not the physics. Physics here is the ideal the paper's observation model
+They implement the protocols of `robots.episodes.protocol` without pybullet, so the service
+runs (`nudge serve --robot synthetic`) and its tests are fast where the question is the
+service and not the physics. Physics here is the ideal the paper's observation model
 assumes: pushing a part moves every part of its object by `push_m` along the direction, an
 object touched by the moving one moves too (a contact, with probability `p_contact`), and
 each part is missed by the tracker with probability `p_miss` (observation -1). Hidden parts
@@ -16,6 +15,16 @@ import time
 from typing import Any
 
 import numpy as np
+
+from robots.episodes.types import (
+    FirstLook,
+    Particles,
+    PartsView,
+    PlannedPush,
+    PushOutcome,
+    RecognitionBelief,
+    ViewCandidate,
+)
 
 
 class SyntheticEpisode:
@@ -84,9 +93,10 @@ class SyntheticEpisode:
 
     # ------------------------------------------------------------------ protocol
 
-    def reset(self) -> dict[str, Any]:
+    def reset(self) -> FirstLook:
         """The first look at the scene: the parts that exist now."""
-        return {"n_parts": self.n_visible(), "positions": self.centres()[: self.n_visible()].tolist()}
+        n = self.n_visible()
+        return FirstLook(n, self.centres()[:n].copy())
 
     def n_visible(self) -> int:
         # Hidden parts are last, so the visible ones are a prefix: ids never change.
@@ -96,52 +106,64 @@ class SyntheticEpisode:
         """(N, 3) metres, robot frame: the current centre of every part."""
         return self.obj_position[self.labels] + self.part_offset
 
-    def parts(self) -> dict[str, Any]:
-        """Part geometry for the 3-D view and the push planner (visible parts only).
+    def _found(self, n: int) -> np.ndarray:
+        if not self.lose_missed:
+            return np.ones(n, bool)
+        return ~np.r_[self.missed, np.zeros(max(0, n - len(self.missed)), bool)][:n]
 
-        centres (N, 3) m, normals (N, 3) unit (here: away from the scene centre, horizontal),
-        reachable (N,) bool, clouds: N arrays (M_i, 3) float32 m in the robot frame."""
+    def _normals(self, c: np.ndarray) -> np.ndarray:
+        """Outward normals: horizontal, away from the table's centre."""
+        h = c * np.array([1.0, 1.0, 0.0])
+        norm = np.linalg.norm(h, axis=1, keepdims=True)
+        return np.where(norm > 1e-9, h / np.maximum(norm, 1e-9), np.array([-1.0, 0, 0]))
+
+    def _make_plan(self, part: int, direction: np.ndarray | None) -> PlannedPush:
         n = self.n_visible()
-        c = self.centres()[:n]
-        normals = c * np.array([1.0, 1.0, 0.0])
-        norm = np.linalg.norm(normals, axis=1, keepdims=True)
-        normals = np.where(norm > 1e-9, -normals / np.maximum(norm, 1e-9), np.array([1.0, 0, 0]))
-        reachable = np.linalg.norm(c[:, :2], axis=1) <= self.workspace_m
-        clouds = [self._clouds[i] + c[i].astype(np.float32) for i in range(n)]
-        out = {
-            "centres": c.tolist(),
-            "normals": normals.tolist(),
-            "reachable": reachable.tolist(),
-            "clouds": clouds,
-        }
-        if self.lose_missed:
-            found = ~np.r_[self.missed, np.zeros(max(0, n - len(self.missed)), bool)][:n]
-            out["found"] = found.tolist()
-            out["reachable"] = (reachable & found).tolist()
-        return out
-
-    def push(self, part: int, direction: list[float] | None = None) -> dict[str, Any]:
-        """Push `part` by push_m along `direction` (unit, robot frame; default its normal).
-
-        Returns {"action", "observed" (N_after,) 1/0/-1, "n_parts", "positions"} where parts
-        born by this push come last. ValueError for an unknown or unreachable part."""
-        n = self.n_visible()
-        if not isinstance(part, int | np.integer) or not 0 <= part < n:
+        if isinstance(part, bool) or not isinstance(part, int | np.integer) or not 0 <= part < n:
             raise ValueError(f"part {part} is not a part of this scene (0..{n - 1})")
-        info = self.parts()
-        if not info.get("found", [True] * n)[part]:
+        if not self._found(n)[part]:
             raise ValueError(f"part {part} was not found in the latest observation; "
                              "where it is now is not known")
-        if not info["reachable"][part]:
+        c = self.centres()[part]
+        if np.linalg.norm(c[:2]) > self.workspace_m:
             raise ValueError(f"part {part} is outside the workspace")
-        d = np.asarray(info["normals"][part] if direction is None else direction, float)
-        if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d) < 1e-6:
-            raise ValueError("direction must be a non-zero 3-vector")
-        d = d / np.linalg.norm(d)
-        d[2] = 0.0  # pushes are along the table
-        if np.linalg.norm(d) < 1e-6:
-            raise ValueError("a vertical direction cannot push along the table")
-        d /= np.linalg.norm(d)
+        d = -self._normals(c[None])[0] if direction is None else np.asarray(direction, float)
+        if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d[:2]) < 1e-6:
+            raise ValueError("direction must be a finite 3-vector with a horizontal part")
+        d = np.r_[d[:2], 0.0] / np.linalg.norm(d[:2])
+        return PlannedPush(int(part), c - 0.05 * d, d, 0.05 + self.push_m)
+
+    def parts(self) -> PartsView:
+        """The visible parts, their outward normals and a planned push into each (none for a
+        part outside the workspace or, with `lose_missed`, missed in the latest look)."""
+        n = self.n_visible()
+        c = self.centres()[:n]
+        plans = []
+        for i in range(n):
+            try:
+                plans.append(self._make_plan(i, None))
+            except ValueError:
+                plans.append(None)
+        clouds = tuple(self._clouds[i] + c[i].astype(np.float32) for i in range(n))
+        return PartsView(c, self._normals(c), self._found(n), tuple(plans), clouds)
+
+    def plan(self, part: int, direction: np.ndarray | list[float] | None = None) -> PlannedPush:
+        """The push of `part` (default: against its outward normal). ValueError if none."""
+        return self._make_plan(part, None if direction is None else np.asarray(direction, float))
+
+    def push(self, plan: PlannedPush) -> PushOutcome:
+        """Execute `plan`: every part of the pushed object moves by push_m along its direction.
+
+        Returns the observation; parts born by this push come last. ValueError for a plan of
+        an unknown, missed or unreachable part, or a bad direction."""
+        if not isinstance(plan, PlannedPush):
+            raise ValueError("push takes a PlannedPush (plan it with parts() or plan())")
+        part = plan.part
+        self._make_plan(part, None)  # the part is known, found and within reach
+        d = np.asarray(plan.direction, float)
+        if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d[:2]) < 1e-6:
+            raise ValueError("a plan's direction must be a finite 3-vector with a horizontal part")
+        d = np.r_[d[:2], 0.0] / np.linalg.norm(d[:2])  # pushes are along the table
         if self._stopped:
             raise RuntimeError("stop is latched")
         t_end = time.monotonic() + self.push_seconds
@@ -162,12 +184,12 @@ class SyntheticEpisode:
             self.hidden[:] = False
         return self._observe(part, moved_objs)
 
-    def rescan(self) -> dict[str, Any]:
+    def rescan(self) -> PushOutcome:
         """Look again after the operator changed the scene by hand; nothing is pushed."""
         n = self.n_visible()
-        return {"action": None, "observed": [-1] * n, "n_parts": n, "positions": self.centres()[:n].tolist()}
+        return PushOutcome(None, np.full(n, -1, np.int8), n, self.centres()[:n].copy())
 
-    def _observe(self, action: int, moved_objs: set[int]) -> dict[str, Any]:
+    def _observe(self, action: int, moved_objs: set[int]) -> PushOutcome:
         n = self.n_visible()
         moved = np.isin(self.labels[:n], list(moved_objs)).astype(np.int8)
         miss = self._rng.random(n) < self.p_miss
@@ -176,12 +198,7 @@ class SyntheticEpisode:
         newly = self.born[:n] == self.n_steps
         observed[newly & (self.n_steps > 0)] = -1  # first seen now: no "before" to compare
         self.missed = miss & ~newly
-        return {
-            "action": int(action),
-            "observed": observed.tolist(),
-            "n_parts": n,
-            "positions": self.centres()[:n].tolist(),
-        }
+        return PushOutcome(int(action), observed.astype(np.int8), n, self.centres()[:n].copy())
 
     def ground_truth(self) -> list[int]:
         """The object of every visible part."""
@@ -244,7 +261,7 @@ class SyntheticRecognitionEpisode:
     """A robot-free recognition episode: one of K objects is held; turning it to a viewpoint
     shows a 2-D feature that depends on the object and the viewpoint, plus noise.
 
-    It speaks the recognition episode protocol of `server.sessions`. The belief is exact
+    It implements `robots.episodes.protocol.RecognitionEpisode`. The belief is exact
     (a Bayes filter over the objects given the commanded viewpoints; the paper's filter is
     over (object, viewpoint) because the in-hand pose is uncertain, here it is known), and
     the particles for the 3-D view are drawn from it around the viewpoints seen so far.
@@ -252,7 +269,8 @@ class SyntheticRecognitionEpisode:
     P(object) (Monte Carlo over the feature noise, seeded), the paper's planner criterion.
     """
 
-    ELEVATIONS = (-60.0, -30.0, 0.0, 30.0, 60.0)
+    #: polar elevations (core.recognition.view_sphere): 90 is the hand's equator
+    ELEVATIONS = (30.0, 60.0, 90.0, 120.0, 150.0)
     AZIMUTHS = tuple(float(a) for a in range(0, 360, 45))
 
     def __init__(self, scene: str | None = None, seed: int = 0, *, n_objects: int = 4,
@@ -281,23 +299,23 @@ class SyntheticRecognitionEpisode:
 
     def _nearest(self, viewpoint: list[float]) -> int:
         el, az = float(viewpoint[0]), float(viewpoint[1])
-        if not (np.isfinite(el) and np.isfinite(az)) or not -90.0 <= el <= 90.0:
-            raise ValueError("viewpoint must be [elevation in -90..90, azimuth] degrees")
+        if not (np.isfinite(el) and np.isfinite(az)) or not 0.0 <= el <= 180.0:
+            raise ValueError("viewpoint must be [elevation (polar) in 0..180, azimuth] degrees")
         d_az = np.abs((self.views[:, 1] - az + 180.0) % 360.0 - 180.0)
         return int(np.argmin(np.abs(self.views[:, 0] - el) + d_az))
 
-    def _belief(self) -> dict[str, Any]:
+    def _belief(self) -> RecognitionBelief:
         p = np.exp(self.log_p - self.log_p.max())
         p /= p.sum()
         h = float(-(p[p > 0] * np.log(p[p > 0])).sum())
-        return {"viewpoint": self.views[self.view].tolist(), "probabilities": p.tolist(), "entropy": h}
+        return RecognitionBelief(tuple(self.objects), self.views[self.view].copy(), p, h)
 
-    def reset(self) -> dict[str, Any]:
+    def reset(self) -> RecognitionBelief:
         """The object is in the hand at the first viewpoint; one look."""
         self.log_p = np.full(len(self.objects), -np.log(len(self.objects)))
         self.seen = []
         self._look(0)
-        return {"objects": list(self.objects), **self._belief()}
+        return self._belief()
 
     def _look(self, v: int) -> None:
         self.view = v
@@ -307,7 +325,7 @@ class SyntheticRecognitionEpisode:
         self.log_p -= self.log_p.max()
         self.seen.append(v)
 
-    def candidates(self) -> list[dict[str, Any]]:
+    def candidates(self) -> list[ViewCandidate]:
         """Viewpoints ranked by expected entropy reduction (nats), best first."""
         p = np.exp(self.log_p - self.log_p.max())
         p /= p.sum()
@@ -324,9 +342,9 @@ class SyntheticRecognitionEpisode:
             h = -(post * np.log(np.where(post > 0, post, 1))).sum(axis=1).mean()
             gains.append(h_now - float(h))
         order = np.argsort(-np.asarray(gains), kind="stable")
-        return [{"viewpoint": self.views[i].tolist(), "gain": float(gains[i])} for i in order]
+        return [ViewCandidate(self.views[i].copy(), float(gains[i])) for i in order]
 
-    def rotate(self, viewpoint: list[float]) -> dict[str, Any]:
+    def rotate(self, viewpoint: np.ndarray | list[float]) -> RecognitionBelief:
         """Turn the object to the grid viewpoint nearest `viewpoint`, look, update."""
         v = self._nearest(viewpoint)
         if self._stopped:
@@ -334,7 +352,7 @@ class SyntheticRecognitionEpisode:
         self._look(v)
         return self._belief()
 
-    def particles(self) -> dict[str, Any]:
+    def particles(self) -> Particles:
         """(P, 2) viewpoints [el, az] deg, (P,) object index, (P,) weights summing to 1."""
         p = np.exp(self.log_p - self.log_p.max())
         p /= p.sum()
@@ -342,9 +360,9 @@ class SyntheticRecognitionEpisode:
         objs = rng.choice(len(self.objects), size=self.n_particles, p=p)
         at = self.views[rng.choice(self.seen, size=self.n_particles)]
         jitter = rng.normal(0, 8.0, (self.n_particles, 2))
-        vp = np.stack([np.clip(at[:, 0] + jitter[:, 0], -90, 90), (at[:, 1] + jitter[:, 1]) % 360], axis=1)
+        vp = np.stack([np.clip(at[:, 0] + jitter[:, 0], 0, 180), (at[:, 1] + jitter[:, 1]) % 360], axis=1)
         w = p[objs] / p[objs].sum()
-        return {"viewpoints": vp.tolist(), "objects": objs.tolist(), "weights": w.tolist()}
+        return Particles(vp, objs.astype(np.int64), w)
 
     def ground_truth(self) -> str:
         return self.objects[self.true_object]

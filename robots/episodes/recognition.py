@@ -1,17 +1,10 @@
 """A recognition episode on the simulated in-hand set-up (Browatzki et al.): the object in
 the hand, the particle filter over (object, viewpoint), the viewpoint planner.
 
-It speaks the recognition episode protocol of `server.sessions` (the one
-`server.synthetic_episode.SyntheticRecognitionEpisode` speaks), with plain lists in and out
-so that it runs behind `server.robot_process`:
-
-    reset() -> belief;  candidates() -> [{"viewpoint", "gain"}, ...] best first;
-    rotate(viewpoint) -> belief;  particles() -> {"viewpoints", "objects", "weights"};
-    ground_truth() -> object name;  history() -> per iteration;  save_scene() -> JSON;
-    restore_scene(state);  stop();  reset_stop();  close()
-
-where belief = {"objects", "viewpoint", "action", "probabilities", "entropy", "iteration",
-"done"}. Viewpoints are [elevation, azimuth] in degrees in the hand frame (Eq. 1-2). `scene`
+It implements `robots.episodes.protocol.RecognitionEpisode` (results: the dataclasses of
+`robots.episodes.types`), and also gives `history()` (every iteration, for the benchmark).
+Viewpoints are [elevation, azimuth] in degrees in the hand frame (Eq. 1-2), the elevation
+the polar angle of `core.recognition.view_sphere` (0..180). `scene`
 names the object set, optionally with the held object: "cups", "boxes", "cups:cup-plain";
 without an object the seed picks one. The set's library is taught on first use and cached
 on disk (`cache`, default ~/.cache/nudge/recognition), so later episodes load it.
@@ -35,8 +28,10 @@ from core.recognition.features import view_features
 from core.recognition.planners import PlannerConfig, PlanningMaps
 from core.recognition.recogniser import Iteration, Recogniser, RecognitionConfig
 from core.recognition.view_sphere import normalize
+from robots.episodes.scenes import parse_object_scene
+from robots.episodes.types import Particles, RecognitionBelief, ViewCandidate
 from robots.inhand import InHandConfig, InHandRobot, learned_calibration, learned_library
-from robots.recognition_objects import SETS, object_set
+from robots.recognition_objects import object_set
 
 
 def _default_cache() -> Path:
@@ -46,11 +41,7 @@ def _default_cache() -> Path:
 
 def parse_scene(scene: str | None) -> tuple[str, str | None]:
     """"cups" -> ("cups", None); "cups:cup-plain" -> ("cups", "cup-plain")."""
-    s = (scene or "cups").strip()
-    set_name, _, obj = s.partition(":")
-    if set_name not in SETS:
-        raise ValueError(f"unknown object set {set_name!r} (choose from {', '.join(SETS)})")
-    return set_name, (obj or None)
+    return parse_object_scene(scene)
 
 
 class RecognitionEpisode:
@@ -116,13 +107,14 @@ class RecognitionEpisode:
         img, vp = self.robot.look(target)
         return view_features(*remove_background(img, self._rng)), vp
 
-    def _belief(self) -> dict[str, Any]:
-        it = self.rec.history[-1]
-        return {"objects": list(self.names), "viewpoint": it.viewpoint.tolist(),
-                "action": it.action.tolist(), "probabilities": it.probabilities.tolist(),
-                "entropy": float(it.entropy), "iteration": self.rec.iterations, "done": self.rec.done}
+    check_scene = staticmethod(parse_object_scene)
 
-    def reset(self) -> dict[str, Any]:
+    def _belief(self) -> RecognitionBelief:
+        it = self.rec.history[-1]
+        return RecognitionBelief(tuple(self.names), normalize(it.viewpoint),
+                                 np.asarray(it.probabilities, float), float(it.entropy))
+
+    def reset(self) -> RecognitionBelief:
         """The object is put in the hand, turned to the start viewpoint, and seen once."""
         self.robot.hold(self.spec, self.grasp_yaw_deg)
         z, vp = self._look(self.start)
@@ -133,19 +125,19 @@ class RecognitionEpisode:
         if not self.rec.started:
             raise ValueError("the episode has not been reset yet")
 
-    def candidates(self) -> list[dict[str, Any]]:
+    def candidates(self) -> list[ViewCandidate]:
         """The planner's viewpoint first, then the best cells of its first raster (score:
         expected information gain in nats, or the variance criterion D; 0 for random)."""
         self._require_started()
         # Planning must not consume the filter's stream (a proposal may be rejected).
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(9, len(self.rec.history))))
         prop = self.rec.propose(rng)
-        out = [{"viewpoint": [float(x) for x in prop.viewpoint], "gain": float(prop.score)}]
-        for v, s in zip(prop.alternatives, prop.alternative_scores, strict=True):
-            out.append({"viewpoint": [float(x) for x in v], "gain": float(s)})
+        out = [ViewCandidate(normalize(np.asarray(prop.viewpoint, float)), float(prop.score))]
+        for v, sc in zip(prop.alternatives, prop.alternative_scores, strict=True):
+            out.append(ViewCandidate(normalize(np.asarray(v, float)), float(sc)))
         return out
 
-    def rotate(self, viewpoint: list[float]) -> dict[str, Any]:
+    def rotate(self, viewpoint: np.ndarray | list[float]) -> RecognitionBelief:
         """Turn the object to `viewpoint` [elevation, azimuth] (degrees, inside the reachable
         region), look, update the belief. ValueError for a viewpoint that cannot be reached."""
         self._require_started()
@@ -167,7 +159,7 @@ class RecognitionEpisode:
         self.rec.observe(self._rng, vp, z)
         return self._belief()
 
-    def particles(self) -> dict[str, Any]:
+    def particles(self) -> Particles:
         """The heaviest particles for the view sphere display: (P, 2) viewpoints [el, az]
         degrees on the object's sphere, (P,) object index, (P,) weights summing to 1."""
         self._require_started()
@@ -177,8 +169,8 @@ class RecognitionEpisode:
         idx = np.argsort(-st.log_weights, kind="stable")[:n]
         w = np.exp(st.log_weights[idx] - st.log_weights[idx].max())
         # The filter keeps its particles on the unnormalised chart; show the canonical point.
-        return {"viewpoints": normalize(st.viewpoints[idx]).tolist(), "objects": st.objects[idx].tolist(),
-                "weights": (w / w.sum()).tolist()}
+        return Particles(normalize(st.viewpoints[idx]), st.objects[idx].astype(np.int64),
+                         w / w.sum())
 
     def ground_truth(self) -> str:
         return self.names[self.true_index]

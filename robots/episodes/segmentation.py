@@ -1,10 +1,13 @@
-"""A segmentation episode on the simulated robot: observe, cut into parts, push, track.
+"""A segmentation episode: observe, cut into parts, plan pushes, push, track.
 
-It speaks the episode protocol of `server.sessions` (reset / parts / push / rescan /
-ground_truth / save_scene / restore_scene / stop / reset_stop), like
-`server.synthetic_episode.SyntheticEpisode`, with the pybullet robot (`robots.sim`) and the
-part tracker (`core.parts`) behind it. All results are plain lists (picklable, JSON-ready).
-`server.robot_process` hosts it in its own process; it is usable from Python directly too.
+It implements `robots.episodes.protocol.SegmentationEpisode` on any `robots.protocol.Robot`
+(`RobotEpisode`) and on the seeded pybullet scenes (`SimEpisode`), with the part tracker of
+`core.parts` behind it. Results are the dataclasses of `robots.episodes.types`. The server
+hosts it in its own process (`server.robot_process`); the benchmarks drive it directly.
+
+Pushes are planned here and only here: `parts()` plans one for every part (a part is
+reachable when a plan exists), `plan()` plans one for a chosen part or direction, and
+`push(plan)` checks the plan again and executes exactly it.
 
 Seeds: one root seed is split into the scene's and the tracker's streams (RANSAC samples).
 The same seed gives the same scene, the same parts and the same observations.
@@ -24,13 +27,14 @@ from typing import Any
 import numpy as np
 
 from core.parts.cloud import View
-from core.parts.push_planning import PushPlan, obstacle_tree, plan_push
+from core.parts.push_planning import obstacle_tree, plan_push
 from core.parts.tracker import PartTracker, StepResult, TrackerConfig
 from core.parts.truth import anchor_points, part_links, true_positions, true_rotations
 from robots.config import RobotConfig
+from robots.episodes.scenes import check_segmentation_scene
+from robots.episodes.types import FirstLook, PartsView, PlannedPush, PushOutcome
 from robots.protocol import Observation, Robot
 from robots.recording import Recorder
-from robots.scene import SCENES
 from robots.sim import PybulletRobot
 
 #: Image size of the episode's camera: 3 views at 320 x 240 cost about 0.1 s to render here.
@@ -84,7 +88,7 @@ class RobotEpisode:
 
     # ------------------------------------------------------------------ protocol
 
-    def reset(self) -> dict[str, Any]:
+    def reset(self) -> FirstLook:
         """Rebuild the scene from the seed (simulator), observe, cut into parts."""
         if hasattr(self.robot, "reset"):
             self.robot.reset()
@@ -99,14 +103,12 @@ class RobotEpisode:
         self._truth_init(obs)
         if self.recorder is not None:
             self.recorder.add(obs, "first", None, None)
-        return {"n_parts": self.tracker.n_parts, "positions": self.tracker.positions.tolist()}
+        return FirstLook(self.tracker.n_parts, self.tracker.positions.copy())
 
-    def parts(self) -> dict[str, Any]:
-        """centres (N, 3) m, normals (N, 3), reachable (N,) bool (found in the latest
-        observation and pushable within the workspace), found (N,) bool (found in the latest
-        observation, by a fit or carried with its surface), clouds: N arrays (M_i, 3)
-        float32 (at most 300 points each, for display), cameras: the (4, 4) T_robot_camera
-        of the last observation's views."""
+    def parts(self) -> PartsView:
+        """The parts of the latest observation, each with its planned push (None: not found
+        in the latest observation, no free start, or outside the workspace); clouds at most
+        300 points a part, for display."""
         t = self.tracker
         clouds = []
         members = t.last.members if t.last is not None else [np.zeros(0, int)] * t.n_parts
@@ -116,40 +118,62 @@ class RobotEpisode:
             clouds.append(pts[m[::step]].astype(np.float32))
         t0 = time.perf_counter()
         obstacles = obstacle_tree(pts, self.robot.config.table_height)
-        reachable = [self._plan(i, None, obstacles=obstacles) is not None
-                     for i in range(t.n_parts)]
+        plans = tuple(self._plan(i, None, obstacles=obstacles) for i in range(t.n_parts))
         self.timings["plan"] = time.perf_counter() - t0
-        return {"centres": t.centres.tolist(), "normals": t.normals.tolist(),
-                "reachable": reachable, "found": (t.last_seen == t.n_steps).tolist(),
-                "clouds": clouds, "cameras": getattr(self, "cameras", [])}
+        return PartsView(t.centres.copy(), t.normals.copy(), t.last_seen == t.n_steps, plans,
+                         tuple(clouds), np.asarray(getattr(self, "cameras", np.zeros((0, 4, 4))),
+                                                   float).reshape(-1, 4, 4))
 
-    def push(self, part: int, direction: list[float] | None = None) -> dict[str, Any]:
-        """Push `part` near its centre along its surface normal reversed (or `direction`),
-        about 6 cm past contact; observe and track. ValueError (nothing moves) for an
-        unknown part, a bad direction or a push outside the workspace."""
-        n = self.tracker.n_parts
-        if isinstance(part, bool) or not isinstance(part, int | np.integer) or not 0 <= part < n:
-            raise ValueError(f"part {part} is not a part of this scene (0..{n - 1})")
+    def plan(self, part: int, direction: np.ndarray | list[float] | None = None) -> PlannedPush:
+        """The push of `part` near its centre: into its visible surface (against the estimated
+        outward normal) or along `direction` (a finite 3-vector with a horizontal part),
+        about 6 cm past contact. ValueError for an unknown part, a part not found in the
+        latest observation, a bad direction, no free start or a push outside the workspace."""
+        self._check_part(part)
         if direction is not None:
             d = np.asarray(direction, float)
             if d.shape != (3,) or not np.all(np.isfinite(d)) or np.linalg.norm(d[:2]) < 1e-6:
                 raise ValueError("direction must be a finite 3-vector with a horizontal part")
         plan = self._plan(int(part), direction, strict=True)
         assert plan is not None
-        centre = self.tracker.centres[int(part)].copy()
-        t0 = time.perf_counter()
-        self.robot.push(plan.start, plan.direction, plan.distance)
-        self.timings["push"] = time.perf_counter() - t0
-        return self._after(int(part), plan, pushed=True, centre=centre)
+        return plan
 
-    def rescan(self) -> dict[str, Any]:
+    def push(self, plan: PlannedPush) -> PushOutcome:
+        """Execute exactly `plan`, then observe and track. It is checked first (ValueError, and
+        nothing moves): the part must exist and be found in the latest observation, the
+        direction be a unit vector in the table plane, the distance 0..0.3 m, and the rod's
+        path (start, end, and both raised by the approach height) inside the workspace."""
+        if not isinstance(plan, PlannedPush):
+            raise ValueError("push takes a PlannedPush (plan it with parts() or plan())")
+        part = plan.part
+        self._check_part(part)
+        if self.tracker.last_seen[part] != self.tracker.n_steps:
+            raise ValueError(f"part {part} was not found in the latest observation; "
+                             "where it is now is not known")
+        start = np.asarray(plan.start, float).reshape(-1)
+        d = np.asarray(plan.direction, float).reshape(-1)
+        if start.shape != (3,) or d.shape != (3,) or not (np.all(np.isfinite(start))
+                                                          and np.all(np.isfinite(d))):
+            raise ValueError("a plan needs a finite start and direction (3-vectors)")
+        if abs(np.linalg.norm(d) - 1.0) > 1e-6 or abs(d[2]) > 1e-6:
+            raise ValueError("a plan's direction must be a unit vector in the table plane")
+        if not 0.0 < float(plan.distance) <= 0.3:
+            raise ValueError("a plan's distance must be in (0, 0.3] m")
+        if not self._in_workspace(start, d, float(plan.distance)):
+            raise ValueError(f"part {part} is outside the workspace")
+        centre = self.tracker.centres[part].copy()
+        t0 = time.perf_counter()
+        self.robot.push(start, d, float(plan.distance))
+        self.timings["push"] = time.perf_counter() - t0
+        return self._after(part, plan, pushed=True, centre=centre)
+
+    def rescan(self) -> PushOutcome:
         """The scene was changed by hand: in simulation the scene's next scripted operator
         move (if any) is applied; then observe and re-find the parts, logging no push."""
         if hasattr(self.robot, "operator_move"):
             self.robot.operator_move()
         out = self._after(None, None, pushed=False)
-        out["observed"] = [-1] * len(out["observed"])
-        return out
+        return PushOutcome(None, np.full(out.n_parts, -1, np.int8), out.n_parts, out.positions)
 
     def ground_truth(self) -> list[int | None]:
         """Object (index into the scene's objects) of every part: the majority over its
@@ -199,8 +223,19 @@ class RobotEpisode:
         self.cameras = [np.asarray(f.T_robot_camera, float).tolist() for f in obs.frames]
         return obs
 
-    def _plan(self, part: int, direction: list[float] | None, strict: bool = False,
-              obstacles: Any = None) -> PushPlan | None:
+    def _check_part(self, part: Any) -> None:
+        n = self.tracker.n_parts
+        if isinstance(part, bool) or not isinstance(part, int | np.integer) or not 0 <= part < n:
+            raise ValueError(f"part {part} is not a part of this scene (0..{n - 1})")
+
+    def _in_workspace(self, start: np.ndarray, direction: np.ndarray, distance: float) -> bool:
+        ws = self.robot.workspace
+        up = np.array([0.0, 0.0, self.robot.config.approach_height])
+        end = start + distance * direction
+        return bool(ws.contains_many(np.stack([start, end, start + up, end + up])).all())
+
+    def _plan(self, part: int, direction: Any, strict: bool = False,
+              obstacles: Any = None) -> PlannedPush | None:
         t = self.tracker
         if t.last_seen[part] != t.n_steps:
             # Not found in the latest observation: its centre is where it was last seen, and
@@ -222,17 +257,15 @@ class RobotEpisode:
             if strict:
                 raise
             return None
-        ws = self.robot.workspace
-        up = np.array([0.0, 0.0, self.robot.config.approach_height])
-        end = plan.start + plan.distance * plan.direction
-        if not ws.contains_many(np.stack([plan.start, end, plan.start + up, end + up])).all():
+        if not self._in_workspace(plan.start, plan.direction, plan.distance):
             if strict:
                 raise ValueError(f"part {part} is outside the workspace")
             return None
-        return plan
+        return PlannedPush(int(part), np.asarray(plan.start, float),
+                           np.asarray(plan.direction, float), float(plan.distance))
 
-    def _after(self, action: int | None, plan: PushPlan | None, pushed: bool,
-               centre: np.ndarray | None = None) -> dict[str, Any]:
+    def _after(self, action: int | None, plan: PlannedPush | None, pushed: bool,
+               centre: np.ndarray | None = None) -> PushOutcome:
         obs = self._observe()
         t0 = time.perf_counter()
         res = self.tracker.step(views_of(obs), self._rng, pushed=pushed)
@@ -246,9 +279,8 @@ class RobotEpisode:
                                   "direction": plan.direction.tolist(),
                                   "distance": plan.distance,
                                   "part_centre": np.asarray(centre).tolist()})
-        obs_list = [int(v) for v in res.observed]
-        return {"action": action, "observed": obs_list, "n_parts": self.tracker.n_parts,
-                "positions": self.tracker.positions.tolist()}
+        return PushOutcome(action, np.asarray(res.observed, np.int8), self.tracker.n_parts,
+                           self.tracker.positions.copy())
 
     # Ground truth (evaluation only): each part's link at birth, its anchor on that link, and
     # the link poses of the previous observation, for the true movement of every part.
@@ -323,19 +355,14 @@ class SimEpisode(RobotEpisode):
     Other keywords (those of `SyntheticEpisode`) are accepted and ignored.
     """
 
+    check_scene = staticmethod(check_segmentation_scene)
+
     def __init__(self, scene: str | None = None, seed: int = 0, *, radius: float = 0.06,
                  tracker: TrackerConfig | None = None, robot_config: RobotConfig | None = None,
                  recording_dir: str | Path | None = None, **_ignored: Any) -> None:
-        name = scene or "cluster4"
-        if name not in SCENES:
-            raise ValueError(f"unknown scene {name!r}; known: {', '.join(SCENES)}")
+        name = check_segmentation_scene(scene)
         cfg = robot_config or RobotConfig().with_camera(**DEFAULT_CAMERA)
         scene_seq = np.random.SeedSequence(int(seed)).spawn(2)[0]
         robot = PybulletRobot(cfg, name, seed=int(scene_seq.generate_state(1)[0]))
         super().__init__(robot, name, seed, radius=radius, tracker=tracker,
                          recording_dir=recording_dir)
-
-
-def make_sim_episode(**kw: Any) -> SimEpisode:
-    """The factory `nudge serve --robot sim` uses (server.sessions.ROBOT_FACTORIES)."""
-    return SimEpisode(**kw)

@@ -1,0 +1,63 @@
+"""Scene names the built-in episodes accept, checked without building anything (the server
+refuses an unknown scene when a session is asked for, not when the robot first starts)."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+
+#: factories whose scenes are checked here (others may carry a `check_scene(scene)` of their own)
+_SEGMENTATION_SIM = "robots.episodes.segmentation:SimEpisode"
+_RECOGNITION_SIM = "robots.episodes.recognition:RecognitionEpisode"
+DEFAULT_SEGMENTATION_SCENE = "cluster4"
+DEFAULT_OBJECT_SET = "cups"
+
+
+def parse_object_scene(scene: str | None) -> tuple[str, str | None]:
+    """A recognition scene: "cups" -> ("cups", None); "cups:cup-plain" -> ("cups", "cup-plain").
+    ValueError for an unknown object set or an object not in it."""
+    from robots.recognition_objects import SETS, object_set
+
+    s = (scene or DEFAULT_OBJECT_SET).strip()
+    set_name, _, obj = s.partition(":")
+    if set_name not in SETS:
+        raise ValueError(f"unknown object set {set_name!r} (choose from {', '.join(SETS)})")
+    if obj:
+        names = [o.name for o in object_set(set_name)]
+        if obj not in names:
+            raise ValueError(f"no object {obj!r} in the {set_name} set ({', '.join(names)})")
+    return set_name, (obj or None)
+
+
+def check_segmentation_scene(scene: str | None) -> str:
+    """The pybullet scene's name (default cluster4); ValueError for an unknown one."""
+    from robots.scene import SCENES
+
+    name = scene or DEFAULT_SEGMENTATION_SCENE
+    if name not in SCENES:
+        raise ValueError(f"unknown scene {name!r}; known: {', '.join(SCENES)}")
+    return name
+
+
+def check_scene(factory: str, scene: str | None) -> None:
+    """Refuse (ValueError) a scene the episode `factory` ('module:callable') would not build.
+    The built-in pybullet episodes are checked here; another factory is checked by its own
+    `check_scene(scene)` attribute if it has one (which imports its module), else not."""
+    if factory == _SEGMENTATION_SIM:
+        check_segmentation_scene(scene)
+        return
+    if factory == _RECOGNITION_SIM:
+        parse_object_scene(scene)
+        return
+    if factory.startswith("robots.episodes.synthetic:"):
+        return  # synthetic scenes take any name
+    module, _, attr = factory.partition(":")
+    try:
+        obj: object = importlib.import_module(module)
+        for part in attr.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"the robot factory {factory!r} cannot be loaded: {exc}") from None
+    check: Callable[[str | None], object] | None = getattr(obj, "check_scene", None)
+    if callable(check):
+        check(scene)
