@@ -20,7 +20,7 @@ Label = Annotated[int, Field(ge=-(2**31), le=2**31 - 1)] | Annotated[
     str, StringConstraints(strip_whitespace=True, min_length=1, max_length=64)
 ]
 ProposalId = Annotated[str, StringConstraints(min_length=1, max_length=64)]
-SceneName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
+SceneName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.:-]{1,64}$")]
 Seed = Annotated[int, Field(ge=0, le=2**32 - 1)]
 
 

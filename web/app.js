@@ -241,11 +241,16 @@ function renderProposal() {
   const target = p.target.viewpoint
     ? `turn to <b id="proposal-part">${p.target.viewpoint[0].toFixed(1)}&deg;, ${p.target.viewpoint[1].toFixed(1)}&deg;</b>`
     : `push part <b id="proposal-part">${p.target.part}</b>`;
+  const esc = (t) => String(t).replace(/[&<>"]/g, (ch) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" })[ch]);
+  const failed = (p.failed || [])
+    .map((f) => `<li>${what(f.target)}: ${esc(f.reason || "failed")}</li>`)
+    .join("");
   body.innerHTML =
     `<div class="target">${target} ` +
     `&middot; gain <b>${p.target.gain.toFixed(3)}</b> nats</div>` +
     `<div class="small">made after ${p.made_at_step} steps</div>` +
-    (alts ? `<ol class="alts">${alts}</ol>` : "");
+    (alts ? `<ol class="alts">${alts}</ol>` : "") +
+    (failed ? `<div class="small failed" id="proposal-failed">refused or failed:<ul>${failed}</ul></div>` : "");
 }
 
 async function approve() {

@@ -385,3 +385,18 @@ class SyntheticRecognitionEpisode:
 
     def close(self) -> None:
         pass
+
+
+class RefusingEpisode(SyntheticEpisode):
+    """A synthetic scene whose robot refuses the first `refuse` pushes it is asked for, as a
+    robot whose motion planner finds no way does (tests: a refused proposal is replaced)."""
+
+    def __init__(self, scene: str | None = None, seed: int = 0, *, refuse: int = 1) -> None:
+        super().__init__(scene, seed)
+        self.refuse = int(refuse)
+
+    def push(self, plan: PlannedPush) -> PushOutcome:
+        if self.refuse > 0:
+            self.refuse -= 1
+            raise ValueError(f"part {plan.part} cannot be reached by the arm from this side")
+        return super().push(plan)

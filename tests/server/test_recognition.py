@@ -45,7 +45,7 @@ def test_recognition_proposal_approve_override_quality(client: TestClient) -> No
 
     r = client.post(f"/api/sessions/{sid}/override", json={"viewpoint": [30, 90]}, headers=AUTH)
     assert r.status_code == 200 and r.json()["step"]["viewpoint"] == [30.0, 90.0]
-    for bad in ({"viewpoint": [100, 0]}, {"part": 1}, {}, {"viewpoint": [0, 0], "part": 0}):
+    for bad in ({"viewpoint": [200, 0]}, {"viewpoint": [-10, 0]}, {"part": 1}, {}, {"viewpoint": [0, 0], "part": 0}):
         assert client.post(f"/api/sessions/{sid}/override", json=bad, headers=AUTH).status_code == 422, bad
     assert client.post(f"/api/sessions/{sid}/rescan", headers=AUTH).status_code == 409
     assert client.post(f"/api/sessions/{sid}/override", json={"viewpoint": [0, 0]}).status_code == 401

@@ -75,16 +75,13 @@ def test_sample_colouring_cycles(make_client) -> None:
     assert wait_for(lambda: viewer._sample >= start + 3)
 
 
-def test_missing_sim_is_a_session_error_not_a_dead_server(make_client) -> None:
+def test_missing_robot_module_is_refused_at_creation_not_a_dead_server(make_client) -> None:
     client = make_client(robot="server.no_such_module:make_episode")
     assert client.get("/").status_code == 200
-    sid = client.post("/api/sessions", json={}, headers=AUTH).json()["id"]
-    r = client.get(f"/api/sessions/{sid}/proposal")
-    assert r.status_code == 503 and "could not start" in r.json()["detail"]
-    s = client.get(f"/api/sessions/{sid}").json()
-    assert s["status"] == "error" and "no_such_module" in s["error"]
+    r = client.post("/api/sessions", json={}, headers=AUTH)
+    assert r.status_code == 422 and "no_such_module" in r.json()["detail"]
+    assert client.get("/api/sessions").json() == []
     assert client.get("/api/config").status_code == 200
-    assert client.delete(f"/api/sessions/{sid}", headers=AUTH).status_code == 204
 
 
 def test_parts_in_rect_projects_with_the_camera() -> None:
