@@ -1,5 +1,7 @@
 """`nudge bench operator` at smoke size: a real `nudge serve` on the pybullet robot, driven over
-HTTP (create, proposal, approve, label from the scene, quality, delete)."""
+HTTP (create, proposal, approve, label from the scene, quality, delete), next to `nudge bench
+pipeline --policy mi` on the same scene and seed: one path, so the same pushes and the same
+quality."""
 
 import argparse
 import json
@@ -11,7 +13,7 @@ from benchmarks import operator as bench
 def test_operator_bench_drives_a_real_server(tmp_path):
     parser = argparse.ArgumentParser()
     bench.add_arguments(parser)
-    args = parser.parse_args(["--scenes", "1", "--pushes", "3", "--no-pipeline", "--samples", "50",
+    args = parser.parse_args(["--scenes", "1", "--pushes", "3", "--samples", "50",
                               "--out", str(tmp_path)])
     res = bench.run(args)
 
@@ -24,8 +26,9 @@ def test_operator_bench_drives_a_real_server(tmp_path):
     mean = res["curves"]["operator"]["mean"]
     assert len(mean) == 4 and len(res["curves"]["operator"]["se"]) == 4
     assert all(0.0 <= v <= 1.0 for v in mean)
-    assert "pipeline" not in res["curves"]
-    assert f["final_pipeline"] is None and f["max_abs_difference"] is None
+    # the benchmark took the operator's path: same plans, same pushes, same quality
+    assert res["curves"]["pipeline"]["mean"] == mean
+    assert f["max_abs_difference"] == 0.0
     assert f["final_operator"] == mean[-1]
     for key in ("approve_to_step_s", "step_to_proposal_s"):
         assert f[key]["p50"] > 0 and f[key]["p90"] >= f[key]["p50"]
@@ -47,3 +50,6 @@ def test_operator_bench_drives_a_real_server(tmp_path):
     assert log["format"] == "nudge.interaction-log/1" and len(log["steps"]) == 3
     assert any(v is not None for v in log["ground_truth"])
     assert (tmp_path / "operator.json").exists()
+    piped = json.loads((tmp_path / "pipeline" / "logs" / "scene_00.json").read_text())
+    assert [st["action"] for st in piped["steps"]] == [st["action"] for st in log["steps"]]
+    assert [st["observed"] for st in piped["steps"]] == [st["observed"] for st in log["steps"]]
