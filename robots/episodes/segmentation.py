@@ -161,6 +161,7 @@ class RobotEpisode:
             raise ValueError("a plan's distance must be in (0, 0.3] m")
         if not self._in_workspace(start, d, float(plan.distance)):
             raise ValueError(f"part {part} is outside the workspace")
+        plan = PlannedPush(int(part), start, d, float(plan.distance))  # arrays from here on
         centre = self.tracker.centres[part].copy()
         t0 = time.perf_counter()
         self.robot.push(start, d, float(plan.distance))

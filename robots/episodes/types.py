@@ -97,7 +97,8 @@ class PartsView:
 class PushOutcome:
     """What one observation after a push (or a rescan: `action` None) shows.
 
-    observed (n_parts,) int8: 1 moved, 0 still, -1 not seen; n_parts: parts known now (the
+    observed (n_parts,) int8: 1 moved, 0 still, -1 not seen (all -1 after a rescan: no push
+    was made, so no part's movement is observed); n_parts: parts known now (the
     new ones, found in this observation, have the last ids); positions (n_parts, 3): where
     every part was first seen, metres."""
 

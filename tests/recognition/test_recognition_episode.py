@@ -78,7 +78,9 @@ def test_episode_protocol(cache) -> None:
         assert all(ep.robot_config.region.contains(np.array(c.viewpoint), 1e-6) for c in cands)
         assert cands[0].gain >= max(c.gain for c in cands[1:]) - 1e-9
         # Asking again gives the same proposal (planning does not consume the filter's stream).
+        stream = ep.save_scene()["rng"]
         again = ep.candidates()
+        assert ep.save_scene()["rng"] == stream
         assert len(again) == len(cands) and all(_same(x, y) for x, y in zip(again, cands, strict=True))
         b1 = ep.rotate(cands[0].viewpoint)
         assert _iteration(ep) == 1
@@ -116,6 +118,25 @@ def test_episode_is_seeded_and_restores(cache) -> None:
     finally:
         a.close()
         b.close()
+
+
+def test_random_planner_does_not_consume_the_filter_stream(cache) -> None:
+    # The random criterion is the one planner that draws: from its own stream, per iteration.
+    ep = RecognitionEpisode("cups:cup-red-side", 3, cache=cache, max_frames=40, particles=40,
+                            calibration_views=4, criterion="random")
+    try:
+        ep.reset()
+        stream = ep.save_scene()["rng"]
+        first = ep.candidates()
+        assert ep.save_scene()["rng"] == stream
+        again = ep.candidates()
+        assert len(again) == len(first) and all(_same(x, y) for x, y in zip(again, first, strict=True))
+        assert all(ep.robot_config.region.contains(c.viewpoint, 1e-6) for c in first)
+        ep.rotate(first[0].viewpoint)
+        later = ep.candidates()  # the next iteration draws anew
+        assert not np.array_equal(later[0].viewpoint, first[0].viewpoint)
+    finally:
+        ep.close()
 
 
 def test_episode_refuses_bad_input_and_honours_stop(cache) -> None:
