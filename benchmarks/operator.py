@@ -16,7 +16,9 @@ The session's log is saved to `<out>/logs/operator_scene_XX.json` and the sessio
 
 Unless `--no-pipeline`, `nudge bench pipeline --policy mi` runs in-process on the same scenes
 (the same episodes, pushes ranked by mutual information as the dashboard ranks them), and its
-Gibbs curve is the `pipeline` curve: the two should agree, up to the sampler's randomness.
+Gibbs curve is the `pipeline` curve. The two take one path (the same episode, plans, belief
+and ranking with the same seed streams, the same `/quality` computation), so they agree
+exactly; a difference is a seam between the service and the benchmarks.
 
 Figures: approvals, refused (422), conflicts (409), robot_failures (5xx), stuck sessions (no
 candidate, 5 attempts in a row without a step, or over `--scene-timeout`), latencies
@@ -34,10 +36,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -48,9 +46,9 @@ import numpy as np
 from tqdm import tqdm
 
 from benchmarks import report
+from benchmarks.serving import AUTH, free_ports, start_server, stop_server
+from core.provenance import code_version
 
-TOKEN = "bench-operator-token"
-AUTH = {"Authorization": f"Bearer {TOKEN}"}
 SCENE = "cluster4"
 #: attempts in a row without a stored step before a session counts as stuck
 MAX_MISSES = 5
@@ -69,92 +67,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene-timeout", type=float, default=1200.0,
                         help="wall-clock cap per scene, s (then the session counts as stuck)")
     parser.add_argument("--out", type=Path, default=Path("bench-out/operator"))
-
-
-def _code_version() -> str:
-    try:
-        from core.provenance import code_version
-    except ImportError:
-        return "unknown"
-    try:
-        return code_version()
-    except Exception:  # noqa: BLE001 -- provenance must never fail a run
-        return "unknown"
-
-
-def _free_ports(n: int) -> list[int]:
-    socks = [socket.socket() for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
-
-
-def _start_server(db: Path, port: int, viser_port: int, samples: int, log_path: Path
-                  ) -> subprocess.Popen:
-    env = {
-        **os.environ,
-        "NUDGE_OPERATOR_TOKEN": TOKEN,
-        "NUDGE_DEFAULT_SESSION": "false",
-        "NUDGE_SAMPLES": str(samples),
-    }
-    log = open(log_path, "wb")  # noqa: SIM115 -- the child keeps writing to it
-    try:
-        proc = subprocess.Popen(
-            [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main())",
-             "serve", "--host", "127.0.0.1", "--port", str(port), "--viser-port", str(viser_port),
-             "--db", str(db), "--robot", "sim"],
-            env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    finally:
-        log.close()
-    return proc
-
-
-def _tail(path: Path, lines: int = 5) -> str:
-    try:
-        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
-    except OSError:
-        return ""
-
-
-def _wait_healthy(proc: subprocess.Popen, base: str, log_path: Path, timeout: float = 120.0
-                  ) -> None:
-    import httpx
-
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"nudge serve exited during start (status {proc.returncode}); "
-                               f"the end of {log_path}:\n{_tail(log_path)}")
-        try:
-            if httpx.get(f"{base}/api/health", timeout=2).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    raise RuntimeError(f"nudge serve did not answer /api/health within {timeout:.0f} s")
-
-
-def _stop_server(proc: subprocess.Popen) -> None:
-    if proc.poll() is not None:
-        return
-    try:
-        os.killpg(proc.pid, signal.SIGTERM)
-    except ProcessLookupError:
-        return
-    try:
-        proc.wait(15)
-    except subprocess.TimeoutExpired:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        proc.wait(5)
 
 
 def _body(r: Any) -> Any:
@@ -365,18 +277,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     started = time.perf_counter()
     out = Path(args.out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
-    version = _code_version()
+    version = code_version()
     tally = {"approvals": 0, "refused": 0, "conflicts": 0, "robot_failures": 0, "stuck": 0}
     anomalies: list[dict[str, Any]] = []
     scenes: list[dict[str, Any]] = []
-    port, viser_port = _free_ports(2)
+    port, viser_port = free_ports(2)
     base = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryDirectory(prefix="nudge-bench-operator-") as tmp:
         print(f"starting nudge serve on {base} (log: {out / 'server.log'})", file=sys.stderr)
-        proc = _start_server(Path(tmp) / "nudge.sqlite3", port, viser_port, args.samples,
-                             out / "server.log")
+        proc = start_server(Path(tmp) / "nudge.sqlite3", port, viser_port, robot="sim",
+                            samples=args.samples, log_path=out / "server.log")
         try:
-            _wait_healthy(proc, base, out / "server.log")
             with httpx.Client(base_url=base, timeout=300.0) as client, \
                     tqdm(total=args.scenes * args.pushes, desc="operator approvals", unit="push",
                          file=sys.stderr) as bar:
@@ -384,7 +295,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     session_seed = args.seed * 1000 + s  # = benchmarks.pipeline's scene seed
                     scenes.append(_Scene(client, s, session_seed, args, bar, tally, anomalies).run())
         finally:
-            _stop_server(proc)
+            stop_server(proc)
     op_rows = [_padded(sc["fowlkes_mallows"], args.pushes + 1) for sc in scenes]
     curves: dict[str, Any] = {"operator": report.curve(op_rows)}
     pipeline_result = None
@@ -426,13 +337,4 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     raw = {"scenes": scenes, "anomalies": anomalies,
            "pipeline": None if pipeline_result is None else
            {k: pipeline_result.get(k) for k in ("config", "curves", "figures")}}
-    try:
-        return report.summary("operator", config, curves, figures, plots, started, out, raw)
-    except ImportError:  # the shared provenance helper moved: the same shape without it
-        result = {"experiment": "operator", "config": config, "curves": curves,
-                  "figures": figures, "plots": plots,
-                  "seconds": round(time.perf_counter() - started, 2),
-                  "provenance": {"code_version": version, "seed": args.seed, "settings": config}}
-        (out / "operator.json").write_text(json.dumps(result, indent=1))
-        (out / "operator-raw.json").write_text(json.dumps(raw))
-        return result
+    return report.summary("operator", config, curves, figures, plots, started, out, raw)

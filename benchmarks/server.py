@@ -35,9 +35,6 @@ import json
 import multiprocessing as mp
 import os
 import platform
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -47,8 +44,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-TOKEN = "bench-operator-token"
-AUTH = {"Authorization": f"Bearer {TOKEN}"}
+from benchmarks.serving import AUTH, TOKEN, free_ports, start_server, stop_server
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -66,12 +62,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="paused: the same readers with the session idle (a baseline)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("bench-out/server"))
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _decode_viser(frame: bytes) -> tuple[list[dict[str, Any]], list[int]]:
@@ -251,33 +241,6 @@ def _reader_process(base: str, sid: str, n: int, rate: float, start_at: float, s
     return asyncio.run(main())
 
 
-def _start_server(db: Path, port: int, viser_port: int, args: argparse.Namespace) -> subprocess.Popen:
-    import httpx
-
-    env = {
-        **os.environ,
-        "NUDGE_OPERATOR_TOKEN": TOKEN,
-        "NUDGE_DEFAULT_SESSION": "false",
-        "NUDGE_SAMPLES": str(args.samples),
-        "NUDGE_VIEWER_CYCLE_S": str(args.cycle),
-    }
-    proc = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main())", "serve",
-         "--port", str(port), "--viser-port", str(viser_port), "--db", str(db),
-         "--robot", args.robot, "--seed", str(args.seed)],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-    )
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError("nudge serve exited during start")
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/api/config", timeout=1).status_code == 200:
-                return proc
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGKILL)
-    raise RuntimeError("nudge serve did not answer within 60 s")
 
 
 def _plots(out: Path, lat_ms: np.ndarray, upd_t: np.ndarray) -> list[str]:
@@ -327,25 +290,22 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     t_start = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    port, viser_port = _free_port(), _free_port()
+    port, viser_port = free_ports(2)
     with tempfile.TemporaryDirectory(prefix="nudge-bench-") as tmp:
         print("starting nudge serve", file=sys.stderr)
-        proc = _start_server(Path(tmp) / "bench.sqlite3", port, viser_port, args)
+        proc = start_server(Path(tmp) / "bench.sqlite3", port, viser_port, robot=args.robot,
+                            samples=args.samples, env={"NUDGE_VIEWER_CYCLE_S": str(args.cycle)},
+                            extra_args=["--seed", str(args.seed)], timeout=60.0)
         base = f"http://127.0.0.1:{port}"
         try:
             with httpx.Client(base_url=base, timeout=120) as c:
                 sid = c.post("/api/sessions", json={"seed": args.seed}, headers=AUTH).json()["id"]
                 c.put("/api/viewer", json={"session_id": sid, "colouring": "samples"})  # 409: no view
-                c.get(f"/api/sessions/{sid}/proposal").raise_for_status()  # starts the robot
+                c.get(f"/api/sessions/{sid}/proposal").raise_for_status()  # waits for the start
                 c.put(f"/api/sessions/{sid}/mode", json={"mode": args.mode}, headers=AUTH).raise_for_status()
             raw = asyncio.run(_measure(base, viser_port, sid, args))
         finally:
-            os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(5)
+            stop_server(proc)
     lat_ms = np.asarray(raw["latencies_s"]) * 1e3
     upd_t = np.asarray(raw["updates_t"])
     el = raw["elapsed_s"]

@@ -133,11 +133,6 @@ class Session:
         else:  # a database made before views were stored: the episode's state alone
             self.episode_state, self.stored_view = stored, None
 
-    def scene_state(self) -> dict[str, Any] | None:
-        if self.episode_state is None:
-            return None
-        return {"episode": self.episode_state, "view": self.stored_view}
-
     # ------------------------------------------------------------ kind hooks
 
     @property
@@ -170,9 +165,24 @@ class Session:
         """The robot's first look at the scene (the episode's reset result)."""
         raise NotImplementedError
 
-    async def _fetch_view(self) -> dict[str, Any]:
-        """With the robot held: what proposals need, JSON-ready (the kind's own)."""
+    async def _fetch_view(self) -> Any:
+        """With the robot held: what proposals need, as the episode reports it (the kind's
+        own). It becomes the session's only once the act is stored (`_adopt`)."""
         raise NotImplementedError
+
+    def _view_json(self, view: Any) -> dict[str, Any]:
+        """The stored form of a fetched view."""
+        raise NotImplementedError
+
+    def _adopt_view(self, view: Any) -> None:
+        """Take a fetched view as the session's (after the durable write)."""
+        raise NotImplementedError
+
+    def _adopt(self, episode_state: Any, view: Any, view_json: dict[str, Any]) -> None:
+        """After the durable write: the scene and the view the robot reported become the
+        session's (a failed act leaves the stored ones, which the next act restores)."""
+        self.episode_state, self.stored_view = episode_state, view_json
+        self._adopt_view(view)
 
     async def think(self) -> None:
         raise NotImplementedError
@@ -422,11 +432,12 @@ class Session:
                 robot.release(self.id)
                 self.publish_state()
                 raise
-            self.episode_state, self.stored_view = state, view
+            view_json = self._view_json(view)
             await asyncio.to_thread(
                 self.manager.store.update_session, self.id, log_json=self.record_json(),
-                scene_state=self.scene_state(),
+                scene_state={"episode": state, "view": view_json},
             )
+            self._adopt(state, view, view_json)
             self.status = "idle"
             self.error = None
             self.version += 1  # a proposal thought without this view is discarded
@@ -487,7 +498,7 @@ class Session:
         self.publish_state()
 
     async def _act_on_robot(self, what: str, op: str, args: tuple[Any, ...],
-                            prop: Proposal | None) -> tuple[Any, dict[str, Any], Any]:
+                            prop: Proposal | None) -> tuple[Any, Any, Any]:
         """One act of the robot for this session (caller holds the act lock): hold the robot,
         give it this session's scene, refuse under a latched stop, call `op(*args)`, then
         fetch the view and the scene state. A refusal by the robot is 422; a failure under

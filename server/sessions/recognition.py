@@ -90,8 +90,13 @@ class RecognitionSession(Session):
         particles = {"viewpoints": np.asarray(parts.viewpoints, float).tolist(),
                      "objects": np.asarray(parts.objects, np.int64).tolist(),
                      "weights": np.asarray(parts.weights, float).tolist()}
-        self.particles_info = particles
         return {"candidates": ranked, "particles": particles}
+
+    def _view_json(self, view: dict[str, Any]) -> dict[str, Any]:
+        return view
+
+    def _adopt_view(self, view: dict[str, Any]) -> None:
+        self.particles_info = view["particles"]
 
     def iterations(self) -> list[dict[str, Any]]:
         """The belief after the first look and after every rotation."""
@@ -203,7 +208,7 @@ class RecognitionSession(Session):
                 self.manager.store.add_step, self.id, record["t"], record,
                 log_json=self.record, scene_state={"episode": state, "view": view},
             )
-            self.episode_state, self.stored_view = state, view
+            self._adopt(state, view, view)
             await self._stored(record, prop)
             return record
 

@@ -22,7 +22,7 @@ from core.segmentation.interaction_log import UNSEEN, InteractionLog
 from robots.episodes.types import FirstLook, PartsView, PlannedPush, PushOutcome
 from server.db import SessionRow
 from server.sessions.base import Proposal, Session, finite_or_none
-from server.sessions.errors import Refused
+from server.sessions.errors import Refused, RobotError, RobotRefused
 
 
 class SegmentationSession(Session):
@@ -90,18 +90,20 @@ class SegmentationSession(Session):
             return
         n = int(first.n_parts)
         if n < 1:
-            from server.robot_process import RobotError
-
             raise RobotError("the robot sees no parts in this scene")
         self.log = InteractionLog(n, np.zeros(0, np.int64), np.zeros((0, n), np.int8),
                                   positions=np.asarray(first.positions, float).reshape(n, 3),
                                   provenance=self.provenance())
 
-    async def _fetch_view(self) -> dict[str, Any]:
-        view: PartsView = await self.manager.robot.process.call("parts")
+    async def _fetch_view(self) -> PartsView:
+        return await self.manager.robot.process.call("parts")
+
+    def _view_json(self, view: PartsView) -> dict[str, Any]:
+        return view.geometry_json()
+
+    def _adopt_view(self, view: PartsView) -> None:
         self.view = view
         self.clouds = tuple(view.clouds)
-        return view.geometry_json()
 
     def visual_prior(self, log_: InteractionLog) -> VisualPrior | ShapePrior | None:
         """The spatial clue for this session's sampler: its prior, if it has one and the log
@@ -278,15 +280,11 @@ class SegmentationSession(Session):
                 await robot.attach(self)
                 d = None if direction is None else np.asarray(direction, float)
                 return await robot.process.call("plan", int(part), d)
-            except Exception as exc:
-                from server.robot_process import RobotError, RobotRefused
-
-                if isinstance(exc, RobotRefused):
-                    raise Refused(422, str(exc).split(": ", 1)[-1]) from None
-                if isinstance(exc, RobotError):
-                    robot.release(self.id)
-                    raise Refused(503, f"robot: {exc}") from None
-                raise
+            except RobotRefused as exc:
+                raise Refused(422, str(exc).split(": ", 1)[-1]) from None
+            except RobotError as exc:
+                robot.release(self.id)
+                raise Refused(503, f"robot: {exc}") from None
 
     async def rescan(self) -> dict[str, Any]:
         """The scene was changed by hand: observe again, log no push."""
@@ -297,7 +295,7 @@ class SegmentationSession(Session):
             outcome, view, state = await self._act_on_robot("rescan", "rescan", (), None)
             return await self._record("rescan", outcome, view, state, None, None)
 
-    async def _record(self, source: str, outcome: PushOutcome, view: dict[str, Any],
+    async def _record(self, source: str, outcome: PushOutcome, view: PartsView,
                       episode_state: Any, prop: Proposal | None,
                       plan: PlannedPush | None) -> dict[str, Any]:
         assert self.log is not None
@@ -318,14 +316,14 @@ class SegmentationSession(Session):
             "proposal_id": None if prop is None else prop.id,
             "at": time.time(),
         }
-        stored = {"episode": episode_state, "view": view}
+        view_json = view.geometry_json()
         await asyncio.to_thread(
             self.manager.store.add_step, self.id, record["t"], record,
-            log_json=new_log.to_json(), scene_state=stored,
+            log_json=new_log.to_json(), scene_state={"episode": episode_state, "view": view_json},
         )
         # Acknowledged only now, after the durable write.
         self.log = new_log
-        self.episode_state, self.stored_view = episode_state, view
+        self._adopt(episode_state, view, view_json)
         await self._stored(record, prop)
         return record
 

@@ -40,6 +40,21 @@ def _proposal(client: TestClient, sid: str) -> dict[str, Any]:
     raise AssertionError("no proposal")
 
 
+def _approve_and_interrupt(client: TestClient, sid: str, proposal_id: str, interrupt) -> Any:
+    """Approve in the background, call `interrupt()` once the robot is acting on it, and
+    return the approval's answer."""
+    with ThreadPoolExecutor(1) as pool:
+        fut = pool.submit(client.post, f"/api/sessions/{sid}/proposal/approve",
+                          json={"proposal_id": proposal_id}, headers=AUTH)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            if client.get(f"/api/sessions/{sid}").json()["status"] == "acting":
+                break
+            time.sleep(0.01)
+        interrupt()
+        return fut.result(timeout=60)
+
+
 class Recorder:
     """Wraps the robot process: every call the robot gets is recorded."""
 
@@ -140,17 +155,11 @@ def test_robot_killed_during_an_approved_push(make_client) -> None:
     manager = client.app.state.manager
     sid = client.post("/api/sessions", json={"seed": 4}, headers=AUTH).json()["id"]
     p = _proposal(client, sid)
-    with ThreadPoolExecutor(1) as pool:
-        fut = pool.submit(client.post, f"/api/sessions/{sid}/proposal/approve",
-                          json={"proposal_id": p["proposal_id"]}, headers=AUTH)
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            if client.get(f"/api/sessions/{sid}").json()["status"] == "acting":
-                break
-            time.sleep(0.01)
+    def kill() -> None:
         time.sleep(0.3)  # inside the 1.5 s push
         os.kill(manager.robot.process._proc.pid, signal.SIGKILL)
-        r = fut.result(timeout=60)
+
+    r = _approve_and_interrupt(client, sid, p["proposal_id"], kill)
     assert r.status_code == 503, r.text
     assert client.get(f"/api/sessions/{sid}").json()["n_steps"] == 0
     assert client.get(f"/api/sessions/{sid}/steps").json() == []
@@ -167,16 +176,10 @@ def test_a_latched_stop_then_reset_leaves_a_proposal_that_executes(make_client) 
     client = make_client(robot="robots.episodes.synthetic:slow_episode")
     sid = client.post("/api/sessions", json={"seed": 6}, headers=AUTH).json()["id"]
     p = _proposal(client, sid)
-    with ThreadPoolExecutor(1) as pool:
-        fut = pool.submit(client.post, f"/api/sessions/{sid}/proposal/approve",
-                          json={"proposal_id": p["proposal_id"]}, headers=AUTH)
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            if client.get(f"/api/sessions/{sid}").json()["status"] == "acting":
-                break
-            time.sleep(0.01)
+    def stop() -> None:
         assert client.post(f"/api/sessions/{sid}/stop").status_code == 200
-        assert fut.result(timeout=30).status_code == 409
+
+    assert _approve_and_interrupt(client, sid, p["proposal_id"], stop).status_code == 409
     assert client.post(f"/api/sessions/{sid}/stop/reset", headers=AUTH).status_code == 200
     q = _proposal(client, sid)
     assert q["status"] == "open" and q["target"] == p["target"]
