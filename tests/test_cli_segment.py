@@ -118,3 +118,30 @@ def test_library_subcommand_reports_errors_as_one_line(tmp_path, capsys):
     assert main(["library", "list", str(tmp_path / "none")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("nudge library: error:") and "not a recognition library" in err[-1]
+
+
+def test_gains_follow_the_dashboards_ranking(tmp_path, capsys):
+    """`nudge segment` reports the gains of `policy.rank_pushes` (the expected-observable rule
+    the dashboard applies): a part lost at the last step is not counted on to report the next
+    push's outcome, so its gains differ from plain mutual information."""
+    from core.segmentation.gibbs import GibbsConfig, sample_posterior
+    from core.segmentation.interaction_log import InteractionLog
+    from core.segmentation.mutual_information import mutual_information
+    from core.segmentation.policy import rank_pushes
+
+    obj = {"format": "nudge.interaction-log/1", "n_parts": 4,
+           "steps": [{"action": 0, "observed": [1, 1, 0, 0]},
+                     {"action": 2, "observed": [0, 0, 1, None]}]}
+    path = tmp_path / "lost.json"
+    path.write_text(json.dumps(obj))
+    assert main(["segment", str(path), "--samples", "300", "--seed", "3"]) == 0
+    got = json.loads(capsys.readouterr().out)["mutual_information"]
+    log = InteractionLog.from_json(obj)
+    rng = np.random.default_rng(3)
+    post = sample_posterior(log, GibbsConfig(n_samples=300), rng)
+    state = rng.bit_generator.state
+    ranked = {r.part: r.gain for r in rank_pushes(post, log, np.arange(4), rng)}
+    assert got == pytest.approx([round(ranked[i], 6) for i in range(4)], abs=1e-6)
+    rng.bit_generator.state = state
+    plain = mutual_information(post, np.arange(4), rng)
+    assert not np.allclose(plain, [ranked[i] for i in range(4)], atol=1e-3)
