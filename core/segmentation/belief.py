@@ -12,7 +12,7 @@ of a prefix (what `/quality` reports) is the same whenever and wherever it is re
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -36,7 +36,8 @@ class Belief:
 
     coassignment (N, N) pair probabilities; consensus (N,) labels; uncertainty (N,) in [0, 1];
     samples (S', N) a few posterior samples for display; gains: (part, MI in nats) ranked best
-    first over the candidate parts; seconds: wall time."""
+    first over the candidate parts; seconds: wall time; gain_se: part -> the Monte Carlo
+    standard error of its gain in nats (the parts of `gains`)."""
 
     t: int
     coassignment: np.ndarray
@@ -45,6 +46,7 @@ class Belief:
     samples: np.ndarray
     gains: list[tuple[int, float]]
     seconds: float
+    gain_se: dict[int, float] = field(default_factory=dict)
 
 
 def gibbs_config(samples: int) -> GibbsConfig:
@@ -66,9 +68,11 @@ def belief(
     post = sample_posterior(log, gibbs_config(samples), stream(seed, STREAM_POSTERIOR, t),
                             visual=visual)
     gains: list[tuple[int, float]] = []
+    gain_se: dict[int, float] = {}
     if candidates:
         ranked = rank_pushes(post, log, candidates, stream(seed, STREAM_MI, t))
         gains = [(r.part, r.gain) for r in ranked]
+        gain_se = {r.part: r.se for r in ranked}
     labels = np.asarray(post.labels)
     step = max(1, len(labels) // VIEW_SAMPLES)
     return Belief(
@@ -79,6 +83,7 @@ def belief(
         samples=labels[::step][:VIEW_SAMPLES].copy(),
         gains=gains,
         seconds=time.perf_counter() - t0,
+        gain_se=gain_se,
     )
 
 

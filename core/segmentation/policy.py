@@ -1,20 +1,25 @@
-"""Push selection: by mutual information (Sec. III-E) or at random."""
+"""Push selection: by mutual information (Sec. III-E) or at random, and when to stop."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from core.segmentation.gibbs import Posterior
 from core.segmentation.interaction_log import UNSEEN, InteractionLog
-from core.segmentation.mutual_information import mutual_information
+from core.segmentation.mutual_information import Estimator, estimate_mutual_information
+
+#: standard errors added to a gain before it is compared with a stopping threshold
+STOP_Z = 2.0
 
 
 @dataclass(frozen=True)
 class RankedPush:
     part: int
     gain: float  # expected information gain, nats (NaN for the random policy)
+    se: float = 0.0  # its Monte Carlo standard error, nats
 
 
 def rank_pushes(
@@ -25,21 +30,74 @@ def rank_pushes(
     *,
     n_obs: int = 100,
     n_seg: int = 100,
+    estimator: Estimator = "rao-blackwell",
 ) -> list[RankedPush]:
     """The one ranking of pushes (the dashboard, `nudge segment` and every benchmark): the
     candidates sorted by the mutual information between their push's outcome and the
-    segmentation (Sec. III-E, Eq. 3), best first; ties go to the lower part id. The outcome
-    counts only the parts the next observation is expected to see (`expected_observable`
-    of `log`, the log `posterior` was sampled from). A NaN gain is ranked last, as no gain."""
+    segmentation (Sec. III-E, Eq. 3), best first; ties go to the lower part id. Each entry
+    carries the gain's standard error. The outcome counts only the parts the next
+    observation is expected to see (`expected_observable` of `log`, the log `posterior` was
+    sampled from). A NaN gain is ranked last, as no gain."""
     cand = np.asarray(candidates, dtype=np.int64)
     if len(cand) == 0:
         return []
-    gains = np.asarray(mutual_information(posterior, cand, rng, n_obs=n_obs, n_seg=n_seg,
-                                          observable=expected_observable(log)), float)
+    est = estimate_mutual_information(posterior, cand, rng, n_obs=n_obs, n_seg=n_seg,
+                                      observable=expected_observable(log), estimator=estimator)
+    gains, ses = np.asarray(est.gain, float), np.asarray(est.se, float)
     key = np.where(np.isfinite(gains), gains, -np.inf)
     order = np.lexsort((cand, -key))
-    return [RankedPush(int(cand[i]), float(gains[i]) if np.isfinite(gains[i]) else 0.0)
+    return [RankedPush(int(cand[i]), float(gains[i]) if np.isfinite(gains[i]) else 0.0,
+                       float(ses[i]) if np.isfinite(gains[i]) else 0.0)
             for i in order]
+
+
+@dataclass(frozen=True)
+class StopDecision:
+    """Whether to stop pushing, and the evidence.
+
+    Attributes:
+        done: no push is expected to gain more than the threshold.
+        part: the best-ranked push (None when there is no candidate).
+        gain, se: its gain and standard error in nats (0 without a candidate).
+        bound: the largest gain + z * se over the candidates, nats (what was compared).
+        threshold: the threshold in nats.
+    """
+
+    done: bool
+    part: int | None
+    gain: float
+    se: float
+    bound: float
+    threshold: float
+
+
+def stop_decision(ranked: Sequence[RankedPush], threshold: float, *, z: float = STOP_Z
+                  ) -> StopDecision:
+    """Decide to stop when no push is expected to gain more than `threshold` nats.
+
+    Each candidate's gain is compared by its upper bound gain + z * se (z = 2 by default), not
+    the gain alone: with 200 samples the estimate of a small gain is noisy, and stopping on a
+    low draw would end exploration that still pays; the bound stops only when every push is
+    below the threshold with about 97.5% confidence each (as far as the Monte Carlo error
+    goes). `ranked` is `rank_pushes`' output (best first); with no candidate there is nothing
+    to push, which is "done" too. ValueError for a negative or non-finite threshold or z.
+    """
+    if not (np.isfinite(threshold) and threshold >= 0):
+        raise ValueError("the stopping threshold must be a finite number of nats >= 0")
+    if not (np.isfinite(z) and z >= 0):
+        raise ValueError("z must be a finite number >= 0")
+    if not ranked:
+        return StopDecision(True, None, 0.0, 0.0, 0.0, float(threshold))
+    bound = max(r.gain + z * r.se for r in ranked)
+    best = ranked[0]
+    return StopDecision(bool(bound <= threshold), best.part, best.gain, best.se, float(bound),
+                        float(threshold))
+
+
+def should_stop(ranked: Sequence[RankedPush], threshold: float, *, z: float = STOP_Z) -> bool:
+    """True when no push in `ranked` is expected to gain more than `threshold` nats, judged by
+    gain + z * se (`stop_decision`)."""
+    return stop_decision(ranked, threshold, z=z).done
 
 
 def expected_observable(log: InteractionLog) -> np.ndarray:
