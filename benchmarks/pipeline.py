@@ -15,8 +15,17 @@ missed movement, loss rate and loss durations (the paper's Table I), part purity
 part centres. Seconds per push split into render / perceive (cloud, segments, SIFT, RANSAC) /
 plan (push planning and reachability of every part) / push (physics) / infer (sampling).
 
+A trial is one scene (`trial`, run by `benchmarks.runner` on local processes or Ray): scene s
+has the seed 1000 * seed + s, which is its session's seed, its episode's and its belief
+streams' root; its random pushes and its oracle's sampler draw from
+`SeedSequence(scene seed).spawn(2)`. `--grid` sweeps the run's settings and any scalar tracker
+setting (`--grid radius=0.04,0.06 move_rotation=0,10`). `--stop-below X` stops a scene when
+no push of the dashboard's ranking is expected to gain more than X nats
+(`core.segmentation.policy.stop_decision`: each gain plus two standard errors) and reports
+the quality there and the pushes saved.
+
 Writes quality.png, tracker.png, results.json and the logs (interaction-log JSON, replayable
-with `nudge segment`) into --out.
+with `nudge segment`) into --out (one folder per grid point).
 """
 
 from __future__ import annotations
@@ -24,19 +33,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
+from benchmarks import runner, scene_files
 from core.parts.tracker import TrackerConfig
+from core.provenance import code_version
 from core.segmentation import belief as beliefs
 from core.segmentation.baselines import pairwise, rigid
 from core.segmentation.gibbs import GibbsConfig, sample_posterior
 from core.segmentation.interaction_log import UNSEEN, InteractionLog
+from core.segmentation.policy import RankedPush, stop_decision
 from core.segmentation.quality import fowlkes_mallows
 
 
@@ -52,9 +62,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a tracker setting (core.parts.tracker.TrackerConfig), "
                              "e.g. --tracker segment_fit=false --tracker model_steps=3")
     parser.add_argument("--scene", default="cluster4")
+    scene_files.add_argument(parser)
     parser.add_argument("--policy", choices=["random", "mi"], default="random",
                         help="random pushes (Sec. IV-B) or the dashboard's proposals (mi)")
+    parser.add_argument("--stop-below", type=float, default=None, metavar="NATS",
+                        help="stop a scene's pushes when no push is expected to gain more "
+                             "than this (gain + 2 se; reports the pushes saved)")
     parser.add_argument("--out", default="bench-out/pipeline")
+    runner.add_arguments(parser, _grid_params())
 
 
 def _override(cfg: TrackerConfig, items: list[str]) -> TrackerConfig:
@@ -125,133 +140,246 @@ def _loss_runs(lost: np.ndarray) -> list[int]:
     return runs
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
+#: the streams of a scene's random pushes and of the oracle's sampler: SeedSequence(scene
+#: seed).spawn(2), so that a scene depends on its own seed alone (a trial of its own)
+STREAM_POLICY, STREAM_ORACLE = 0, 1
+METHODS = ("gibbs", "pairwise", "rigid", "oracle")
+
+
+def _grid_params() -> dict[str, Any]:
+    """What --grid may sweep: the run's settings and every scalar tracker setting."""
+    params: dict[str, Any] = {"samples": int, "pushes": int, "policy": _policy, "scene": str,
+                              "plain": runner.parse_bool, "stop_below": float}
+    for key in TrackerConfig.__dataclass_fields__:
+        if key in ("segments", "grid"):
+            continue
+        kind = type(getattr(TrackerConfig(), key))
+        params[key] = runner.parse_bool if kind is bool else kind
+    return params
+
+
+def _policy(text: str) -> str:
+    if text not in ("random", "mi"):
+        raise ValueError("random or mi")
+    return text
+
+
+def _tracker(args: argparse.Namespace, point: dict[str, Any]) -> TrackerConfig:
+    """The tracker settings of a grid point: --radius / --plain / --tracker, then the point's
+    tracker settings."""
+    plain = point.get("plain", args.plain)
+    radius = point.get("radius", args.radius)
+    cfg = TrackerConfig(radius=radius, segments=None) if plain else TrackerConfig(radius=radius)
+    cfg = _override(cfg, getattr(args, "tracker", []) or [])
+    fields = {k: v for k, v in point.items() if k in TrackerConfig.__dataclass_fields__}
+    return dataclasses.replace(cfg, **fields)
+
+
+def _settings(args: argparse.Namespace, point: dict[str, Any]) -> dict[str, Any]:
+    """A trial's config at a grid point: every setting that changes a scene's result."""
+    st = {"scene": point.get("scene", args.scene), "pushes": point.get("pushes", args.pushes),
+          "samples": point.get("samples", args.samples),
+          "policy": point.get("policy", args.policy),
+          "stop_below": point.get("stop_below", getattr(args, "stop_below", None)),
+          "tracker": _tracker(args, point).to_dict()}
+    if st["pushes"] < 1 or st["samples"] < 1 or not st["tracker"]["radius"] > 0:
+        raise ValueError("scenes, pushes, samples and radius must be positive")
+    if st["stop_below"] is not None and not st["stop_below"] >= 0:
+        raise ValueError("--stop-below must be >= 0 nats")
+    return st
+
+
+def trial(config: dict[str, Any], seed: int) -> dict[str, Any]:
+    """One scene: `config` as `_settings` makes it, `seed` the scene's (= the session's) seed.
+
+    Rows: tracker counts against the simulator, stage timings per push, loss runs, purity,
+    drift, the logs (interaction-log JSON, tracker's and oracle's) and the quality of every
+    method after 0..pushes pushes (None when no push was made); with `stop_below`, where the
+    scene stopped and the best gain there."""
     from robots.episodes.segmentation import SimEpisode
 
-    if args.scenes < 1 or args.pushes < 1 or args.samples < 1 or not args.radius > 0:
-        raise ValueError("scenes, pushes, samples and radius must be positive")
-    tracker_cfg = TrackerConfig(radius=args.radius, segments=None) if args.plain else \
-        TrackerConfig(radius=args.radius)
-    tracker_cfg = _override(tracker_cfg, getattr(args, "tracker", []) or [])
-    out = Path(args.out)
-    (out / "logs").mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
-    from core.provenance import code_version
+    pushes, samples, policy = int(config["pushes"]), int(config["samples"]), config["policy"]
+    stop_below = config.get("stop_below")
+    tracker_cfg = TrackerConfig.from_dict(config["tracker"])
+    streams = np.random.SeedSequence(seed).spawn(2)
+    policy_rng = np.random.default_rng(streams[STREAM_POLICY])
+    sampler_rng = np.random.default_rng(streams[STREAM_ORACLE])
+    stage: dict[str, list[float]] = {"render": [], "perceive": [], "plan": [], "push": [],
+                                     "infer": [], "select": []}
+    counts = {"false": 0, "still_seen": 0, "missed": 0, "moved_seen": 0, "lost": 0,
+              "tracked": 0, "refused": 0}
+    rows: dict[str, Any] = {"stage": stage, "counts": counts, "runs": [], "quality": None,
+                            "logs": None, "stopped_at": None, "gain_at_stop": None,
+                            "bound_at_stop": None}
+    ep = SimEpisode(config["scene"], seed, tracker=tracker_cfg)
+    try:
+        first = ep.reset()
+        log = InteractionLog(first.n_parts, np.zeros(0, np.int64),
+                             np.zeros((0, first.n_parts), np.int8), positions=first.positions)
+        oracle: list[np.ndarray] = []
+        for _ in range(pushes):
+            view = ep.parts()
+            born = log.born_by(log.n_steps)
+            cand = [i for i in range(log.n_parts) if born[i] and view.plans[i] is not None]
+            if not cand:
+                break
+            b = None
+            if policy == "mi" or stop_below is not None:
+                t0 = time.perf_counter()
+                b = beliefs.belief(log, seed, samples, cand)
+                stage["select"].append(time.perf_counter() - t0)
+            if stop_below is not None and b is not None:
+                # the dashboard's ranking, each gain with its standard error, judged as the
+                # dashboard's stopping rule judges it
+                ranked = [RankedPush(p, g, b.gain_se.get(p, 0.0)) for p, g in b.gains]
+                decision = stop_decision(ranked, stop_below)
+                if decision.done:
+                    rows["stopped_at"], rows["gain_at_stop"] = log.n_steps, decision.gain
+                    rows["bound_at_stop"] = decision.bound
+                    break
+            part = b.gains[0][0] if policy == "mi" else int(policy_rng.choice(cand))
+            try:
+                res = ep.push(view.plans[part])
+            except ValueError:
+                counts["refused"] += 1
+                continue
+            log = log.extend(res.action, res.observed, res.n_parts, res.positions)
+            o = log.observed[-1]
+            tm = np.full(log.n_parts, UNSEEN, np.int8)
+            tm[: len(ep.true_moved)] = ep.true_moved.astype(np.int8)
+            born_now = log.born == log.n_steps
+            tm[born_now] = UNSEEN
+            known = np.asarray(ep._truth["links"])[: log.n_parts] >= 0
+            tm[~known] = UNSEEN
+            oracle.append(tm)
+            for k in ("render", "perceive", "plan", "push"):
+                stage[k].append(ep.timings.get(k, 0.0))
+            old = ~born_now & known
+            seen = old & (o >= 0)
+            still = seen & (tm == 0)
+            moved = seen & (tm == 1)
+            counts["still_seen"] += int(still.sum())
+            counts["false"] += int((o[still] == 1).sum())
+            counts["moved_seen"] += int(moved.sum())
+            counts["missed"] += int((o[moved] == 0).sum())
+            counts["tracked"] += int(old.sum())
+            counts["lost"] += int((old & (o < 0)).sum())
+        report = ep.truth_report()
+        rows["n_parts"] = int(ep.tracker.n_parts)
+        rows["pushes_done"] = int(log.n_steps)
+        rows["purity"] = [float(x) for x in
+                          np.asarray(ep._truth["purity"])[~np.isnan(ep._truth["purity"])]]
+        ok = ~np.isnan(report["drift"])
+        d = report["drift"][ok]
+        rows["drift_share"] = float(np.mean(d > 0.03)) if len(d) else float("nan")
+        # Parts found in the final observation (by a fit, or carried with their surface's
+        # fit): where the tracker says they are. The others are lost; their centre is
+        # where they were last seen, so their drift is the object's motion since.
+        found = (ep.tracker.last_seen == ep.tracker.n_steps)[ok]
+        rows["lost_end"] = float(np.mean(~found)) if len(d) else float("nan")
+        d_found = d[found]
+        rows["drift_found"] = float(np.mean(d_found > 0.03)) if len(d_found) else float("nan")
+        if log.n_steps == 0 and rows["stopped_at"] is None:
+            return rows  # no push could be made: nothing to score
+        gt = ep.ground_truth()
+        prov = {"code_version": code_version(), "seed": seed, "scene": config["scene"],
+                "policy": policy,
+                "settings": {"part_radius": tracker_cfg.radius,
+                             "movement_threshold": tracker_cfg.move_threshold,
+                             "movement_rotation_deg": tracker_cfg.move_rotation,
+                             "samples": samples, "segments": tracker_cfg.segments is not None,
+                             "camera": [ep.robot.config.camera.width,
+                                        ep.robot.config.camera.height],
+                             "views": len(ep.robot.config.views),
+                             "renderer": "pybullet TinyRenderer"}}
+        n = log.n_parts
+        log = dataclasses.replace(log.with_ground_truth(gt[:n]), provenance=prov)
+        orows = np.full((log.n_steps, n), UNSEEN, np.int8)
+        for t, r in enumerate(oracle):
+            orows[t, : len(r)] = r
+        olog = dataclasses.replace(log, observed=orows, provenance={**prov, "oracle": True})
+        lost = (log.observed == UNSEEN) & (np.arange(log.n_steps)[:, None] >= log.born)
+        rows["runs"] = _loss_runs(lost)
+        rows["logs"] = {"log": log.to_json(), "oracle": olog.to_json()}
+        quality = {}
+        for m in METHODS:
+            q, secs = _quality(olog if m == "oracle" else log, m, samples, sampler_rng, seed)
+            quality[m] = q + [q[-1]] * (pushes + 1 - len(q))
+            if m == "gibbs":
+                stage["infer"].append(secs)
+        rows["quality"] = quality
+        return rows
+    finally:
+        ep.close()
 
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    if args.scenes < 1:
+        raise ValueError("scenes, pushes, samples and radius must be positive")
+    base = _settings(args, {})
+    out = Path(args.out)
+    t_start = time.perf_counter()
+    params = _grid_params()
+
+    files = scene_files.scene_files(args)
+
+    def trials_at(point: dict[str, Any]) -> list[tuple[dict[str, Any], int]]:
+        st = _settings(args, point)
+        if files:
+            return scene_files.scene_trials(files, st, args.seed)
+        return [(st, args.seed * 1000 + s) for s in range(args.scenes)]
+
+    def aggregate(point: dict[str, Any], outcomes: list[runner.Outcome], folder: Path
+                  ) -> dict[str, Any]:
+        return _aggregate(args, _settings(args, point), outcomes, folder, t_start)
+
+    spec = {"scenes": len(files) or args.scenes, "seed": args.seed, **base,
+            **({"scene_files": [str(f) for f in files]} if files else {})}
+    return runner.sweep(args, experiment="pipeline", ref="benchmarks.pipeline:trial", spec=spec,
+                        params=params, trials_at=trials_at, aggregate=aggregate, out=out)
+
+
+def _aggregate(args: argparse.Namespace, st: dict[str, Any], outcomes: list[runner.Outcome],
+               out: Path, t_start: float) -> dict[str, Any]:
+    """The summary of one grid point's scenes (in scene order), with its plots and files."""
+    (out / "logs").mkdir(parents=True, exist_ok=True)
     version = code_version()
-    policy_seq, sampler_seq = np.random.SeedSequence(args.seed).spawn(2)
-    policy_rng = np.random.default_rng(policy_seq)
-    sampler_rng = np.random.default_rng(sampler_seq)
-    methods = ("gibbs", "pairwise", "rigid", "oracle")
-    curves: dict[str, list[list[float]]] = {m: [] for m in methods}
+    pushes = st["pushes"]
+    curves: dict[str, list[list[float]]] = {m: [] for m in METHODS}
     stage: dict[str, list[float]] = {"render": [], "perceive": [], "plan": [], "push": [],
                                      "infer": [], "select": []}
     counts = {"false": 0, "still_seen": 0, "missed": 0, "moved_seen": 0, "lost": 0,
               "tracked": 0, "refused": 0}
     runs: list[int] = []
     purity: list[float] = []
-    drift_share: list[float] = []
-    drift_found: list[float] = []
-    lost_end: list[float] = []
-    n_parts: list[int] = []
-    bar = tqdm(total=args.scenes * args.pushes, desc="pipeline", file=sys.stderr)
-    for s in range(args.scenes):
-        scene_seed = args.seed * 1000 + s
-        ep = SimEpisode(args.scene, scene_seed, tracker=tracker_cfg)
-        try:
-            first = ep.reset()
-            log = InteractionLog(first.n_parts, np.zeros(0, np.int64),
-                                 np.zeros((0, first.n_parts), np.int8), positions=first.positions)
-            oracle: list[np.ndarray] = []
-            for _ in range(args.pushes):
-                view = ep.parts()
-                born = log.born_by(log.n_steps)
-                cand = [i for i in range(log.n_parts) if born[i] and view.plans[i] is not None]
-                if not cand:
-                    break
-                if args.policy == "mi":
-                    t0 = time.perf_counter()
-                    b = beliefs.belief(log, scene_seed, args.samples, cand)
-                    stage["select"].append(time.perf_counter() - t0)
-                    part = b.gains[0][0]
-                else:
-                    part = int(policy_rng.choice(cand))
-                try:
-                    res = ep.push(view.plans[part])
-                except ValueError:
-                    counts["refused"] += 1
-                    bar.update(1)
-                    continue
-                log = log.extend(res.action, res.observed, res.n_parts, res.positions)
-                o = log.observed[-1]
-                tm = np.full(log.n_parts, UNSEEN, np.int8)
-                tm[: len(ep.true_moved)] = ep.true_moved.astype(np.int8)
-                born_now = log.born == log.n_steps
-                tm[born_now] = UNSEEN
-                known = np.asarray(ep._truth["links"])[: log.n_parts] >= 0
-                tm[~known] = UNSEEN
-                oracle.append(tm)
-                for k in ("render", "perceive", "plan", "push"):
-                    stage[k].append(ep.timings.get(k, 0.0))
-                old = ~born_now & known
-                seen = old & (o >= 0)
-                still = seen & (tm == 0)
-                moved = seen & (tm == 1)
-                counts["still_seen"] += int(still.sum())
-                counts["false"] += int((o[still] == 1).sum())
-                counts["moved_seen"] += int(moved.sum())
-                counts["missed"] += int((o[moved] == 0).sum())
-                counts["tracked"] += int(old.sum())
-                counts["lost"] += int((old & (o < 0)).sum())
-                bar.update(1)
-            report = ep.truth_report()
-            n = ep.tracker.n_parts
-            n_parts.append(n)
-            purity += list(np.asarray(ep._truth["purity"])[~np.isnan(ep._truth["purity"])])
-            ok = ~np.isnan(report["drift"])
-            d = report["drift"][ok]
-            drift_share.append(float(np.mean(d > 0.03)) if len(d) else float("nan"))
-            # Parts found in the final observation (by a fit, or carried with their surface's
-            # fit): where the tracker says they are. The others are lost; their centre is
-            # where they were last seen, so their drift is the object's motion since.
-            found = (ep.tracker.last_seen == ep.tracker.n_steps)[ok]
-            lost_end.append(float(np.mean(~found)) if len(d) else float("nan"))
-            d_found = d[found]
-            drift_found.append(float(np.mean(d_found > 0.03)) if len(d_found)
-                               else float("nan"))
-            if log.n_steps == 0:
-                continue
-            gt = ep.ground_truth()
-            prov = {"code_version": version, "seed": scene_seed, "scene": args.scene,
-                    "policy": args.policy,
-                    "settings": {"part_radius": args.radius,
-                                 "movement_threshold": tracker_cfg.move_threshold,
-                                 "movement_rotation_deg": tracker_cfg.move_rotation,
-                                 "samples": args.samples, "segments": not args.plain,
-                                 "camera": [ep.robot.config.camera.width,
-                                            ep.robot.config.camera.height],
-                                 "views": len(ep.robot.config.views),
-                                 "renderer": "pybullet TinyRenderer"}}
-            n = log.n_parts
-            log = dataclasses.replace(log.with_ground_truth(gt[:n]), provenance=prov)
-            orows = np.full((log.n_steps, n), UNSEEN, np.int8)
-            for t, r in enumerate(oracle):
-                orows[t, : len(r)] = r
-            olog = dataclasses.replace(log, observed=orows, provenance={**prov, "oracle": True})
-            lost = (log.observed == UNSEEN) & (np.arange(log.n_steps)[:, None] >= log.born)
-            runs += _loss_runs(lost)
-            log.dump(out / "logs" / f"scene_{s:02d}.json")
-            olog.dump(out / "logs" / f"scene_{s:02d}_oracle.json")
-            for m in methods:
-                q, secs = _quality(olog if m == "oracle" else log, m, args.samples, sampler_rng,
-                                   scene_seed)
-                q = q + [q[-1]] * (args.pushes + 1 - len(q))
-                curves[m].append(q)
-                if m == "gibbs":
-                    stage["infer"].append(secs)
-        finally:
-            ep.close()
-    bar.close()
+    drift_share, drift_found, lost_end, n_parts = [], [], [], []
+    done, stopped, gibbs_at_stop, gains_at_stop = [], [], [], []
+    for o in outcomes:
+        r = o.rows
+        s = o.trial.seed - args.seed * 1000
+        for k in stage:
+            stage[k] += r["stage"][k]
+        for k in counts:
+            counts[k] += r["counts"][k]
+        runs += r["runs"]
+        purity += r["purity"]
+        drift_share.append(r["drift_share"])
+        drift_found.append(r["drift_found"])
+        lost_end.append(r["lost_end"])
+        n_parts.append(r["n_parts"])
+        done.append(r["pushes_done"])
+        stopped.append(r["stopped_at"] is not None)
+        if r["gain_at_stop"] is not None:
+            gains_at_stop.append(r["gain_at_stop"])
+        if r["logs"] is not None:
+            (out / "logs" / f"scene_{s:02d}.json").write_text(json.dumps(r["logs"]["log"]),
+                                                              encoding="utf-8")
+            (out / "logs" / f"scene_{s:02d}_oracle.json").write_text(
+                json.dumps(r["logs"]["oracle"]), encoding="utf-8")
+        if r["quality"] is not None:
+            for m in METHODS:
+                curves[m].append(r["quality"][m])
+            gibbs_at_stop.append(r["quality"]["gibbs"][r["pushes_done"]])
     summary_curves = {}
     for m, qs in curves.items():
         a = np.asarray(qs, float)
@@ -283,16 +411,36 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "parts_mean": round(float(np.mean(n_parts)), 1) if n_parts else 0,
         "refused_pushes": counts["refused"],
         "loss_runs_1_2_3_4_5plus": [int(x) for x in hist[:4]] + [int(hist[4:].sum())],
-        **{f"pushes_to_085_{m}": reach(m) for m in methods},
+        **{f"pushes_to_085_{m}": reach(m) for m in METHODS},
     }
+    if st["stop_below"] is not None:
+        # pushes saved against the full budget; quality where each scene stopped (or ended)
+        saved = [pushes - d for d in done]
+        figures.update({
+            "stop_below_nats": st["stop_below"],
+            "stop_scenes_stopped": int(sum(stopped)),
+            "stop_pushes_done_mean": round(float(np.mean(done)), 3),
+            "stop_pushes_saved_mean": round(float(np.mean(saved)), 3),
+            "stop_pushes_saved_share": round(float(np.sum(saved)) / (pushes * len(done)), 4),
+            "stop_quality_gibbs": (round(float(np.nanmean(gibbs_at_stop)), 4) if gibbs_at_stop
+                                   else None),
+            "stop_gain_at_stop_mean": (round(float(np.mean(gains_at_stop)), 4) if gains_at_stop
+                                       else None),
+        })
     plots = _plots(out, summary_curves, figures)
+    tracker_cfg = TrackerConfig.from_dict(st["tracker"])
+    config = {"scenes": len(outcomes), "pushes": pushes, "seed": args.seed,
+              "policy": st["policy"], "samples": st["samples"], "radius": tracker_cfg.radius,
+              "scene": st["scene"], "segments": tracker_cfg.segments is not None,
+              "code_version": version, "tracker": st["tracker"]}
+    if st["stop_below"] is not None:
+        config["stop_below"] = st["stop_below"]
+    if args.scene_file:
+        config["scene"] = "scene files"
+        config["scene_files"] = [Path(o.trial.config["scene"]).name for o in outcomes]
     result = {
         "experiment": "pipeline",
-        "config": {"scenes": args.scenes, "pushes": args.pushes, "seed": args.seed,
-                   "policy": args.policy,
-                   "samples": args.samples, "radius": args.radius, "scene": args.scene,
-                   "segments": not args.plain, "code_version": version,
-                   "tracker": tracker_cfg.to_dict()},
+        "config": config,
         "curves": summary_curves,
         "figures": figures,
         "plots": plots,

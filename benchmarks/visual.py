@@ -13,6 +13,9 @@ Then, with and without the clue:
     whose k-th push went to the isolated object; the paper: with the clue it is avoided at
     first).
 The rates are fixed to MAP values estimated beforehand on separate scenes, as the paper does.
+The clue and the rates are learned in this process; the scenes of (a) and the trials of (b)
+are trials of `benchmarks.runner` (`trial`: the clue and rates go in its config), each
+drawing from its own stream of the root seed, so they run on local processes or Ray.
 With `--weigh-pushes P` (default 0: the clue at full weight, as the paper) the training
 scenes are also pushed P times at random and the weight of the clue's log-likelihood is chosen
 on those labelled sessions (`core.segmentation.visual.calibrate_weight`; not in the paper).
@@ -22,15 +25,19 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
+from benchmarks import runner
 from benchmarks.report import curve, plot_curves, summary
 from benchmarks.worlds import calibrate_rates, choose, make_world
 from core.segmentation.api import quality
 from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior, sample_posterior
+from core.segmentation.movement import Rates
 from core.segmentation.policy import random_push
 from core.segmentation.visual import (
     WEIGHTS,
@@ -65,6 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "posteriors (MI pushes follow the first)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("bench-out/visual"))
+    runner.add_arguments(parser, GRID)
 
 
 def learn(kind: str, n: int, seed_seq: np.random.SeedSequence, bar: tqdm,
@@ -103,99 +111,184 @@ def _quality(log, post, runs: int, config: GibbsConfig, rng: np.random.Generator
     return float(np.mean(qs))
 
 
-def run(args: argparse.Namespace) -> dict:
-    if min(args.train_scenes, args.random_scenes, args.mi_trials, args.calibration_scenes,
-           args.samples) < 1 or min(args.random_pushes, args.mi_pushes) < 0:
-        raise ValueError("scene and trial counts and samples must be >= 1, pushes >= 0")
-    started = time.perf_counter()
-    clue = getattr(args, "clue", "compact")
-    weigh = getattr(args, "weigh_pushes", 0) or 0
-    runs = getattr(args, "sampler_runs", 1)
-    runs = 1 if runs is None else runs
-    if runs < 1:
+#: what --grid may sweep (each point learns its own clue and rates first, in this process)
+GRID = {"samples": int, "sampler_runs": int, "clue": str, "weigh_pushes": int,
+        "random_pushes": int, "mi_pushes": int}
+#: the root seed's streams: training, calibration, (a), (b), weighing (the fifth is new: the
+#: first four are those of runs without weighing)
+TRAIN, CALIBRATION, RANDOM, MI, WEIGH = range(5)
+
+
+def _prior_json(prior: VisualPrior | ShapePrior) -> dict[str, Any]:
+    if isinstance(prior, VisualPrior):
+        return {"clue": "compact", "sigma": prior.sigma, "v": prior.v, "weight": prior.weight}
+    return {"clue": "shape", "k0": prior.k0, "nu0": prior.nu0, "psi": prior.psi,
+            "weight": prior.weight}
+
+
+def _prior_of(d: Mapping[str, Any]) -> VisualPrior | ShapePrior:
+    if d["clue"] == "compact":
+        return VisualPrior(d["sigma"], d["v"], d["weight"])
+    return ShapePrior(d["k0"], d["nu0"], d["psi"], d["weight"])
+
+
+def trial(config: Mapping[str, Any], seed: int) -> dict[str, Any]:
+    """Trial `config["index"]` of part `config["part"]` ("random": (a), "mi": (b)) of root
+    seed `seed`, with the clue `config["prior"]` and the fixed rates `config["rates"]`:
+    {"quality": {model: [pushes + 1]}} and, for (b), {"isolated": {model: [pushes]}}."""
+    part, i, kind = config["part"], int(config["index"]), config["world"]
+    stream = RANDOM if part == "random" else MI
+    world_ss, rng_ss = np.random.SeedSequence(seed, spawn_key=(stream, i)).spawn(2)
+    rng = np.random.default_rng(rng_ss)
+    samples, runs = int(config["samples"]), int(config["sampler_runs"])
+    gibbs = GibbsConfig(n_samples=samples, fixed_rates=Rates(*config["rates"]))
+    visual_of = {"blind": None, "visual": _prior_of(config["prior"])}
+    if part == "random":
+        pushes = int(config["random_pushes"])
+        q = {m: [0.0] * (pushes + 1) for m in MODELS}
+        world = make_world(kind, "cluster4", world_ss, max(pushes, 1))
+        try:
+            for t in range(pushes + 1):
+                chosen = choose("random", world, None, rng)[0] if t else None
+                if chosen is not None:
+                    world.push(chosen)
+                log = world.log()
+                for m in MODELS:
+                    post = sample_posterior(log, gibbs, rng, visual=visual_of[m])
+                    q[m][t] = _quality(log, post, runs, gibbs, rng, visual_of[m])
+        finally:
+            world.close()
+        return {"quality": q}
+    pushes = int(config["mi_pushes"])
+    q = {m: [0.0] * (pushes + 1) for m in MODELS}
+    iso = {m: [0.0] * pushes for m in MODELS}
+    world = make_world(kind, "cluster3_isolated1", world_ss, max(pushes, 1))
+    try:
+        saved = world.save()
+        for m in MODELS:
+            world.restore(saved)
+            for t in range(pushes + 1):
+                log = world.log()
+                post = sample_posterior(log, gibbs, rng, visual=visual_of[m])
+                q[m][t] = _quality(log, post, runs, gibbs, rng, visual_of[m])
+                if t == pushes:
+                    break
+                chosen, _ = choose("mi", world, post, rng)
+                if chosen is None:  # nothing within reach any more: the log stands
+                    iso[m][t] = float("nan")
+                else:
+                    iso[m][t] = float(log.ground_truth[chosen] == ISOLATED)
+                    world.push(chosen)
+    finally:
+        world.close()
+    return {"quality": q, "isolated": iso}
+
+
+def _settings(args: argparse.Namespace, point: Mapping[str, Any]) -> dict[str, Any]:
+    st = {k: point.get(k, getattr(args, k, None)) for k in GRID}
+    st["clue"] = st["clue"] or "compact"
+    st["weigh_pushes"] = st["weigh_pushes"] or 0
+    st["sampler_runs"] = 1 if st["sampler_runs"] is None else st["sampler_runs"]
+    if st["clue"] not in ("compact", "shape"):
+        raise ValueError(f"--grid clue={st['clue']!r}: use compact or shape")
+    if st["sampler_runs"] < 1:
         raise ValueError("--sampler-runs must be >= 1")
-    if weigh < 0:
+    if st["weigh_pushes"] < 0:
         raise ValueError("--weigh-pushes must be >= 0")
-    # (the fifth stream is new: the first four are those of runs without weighing)
-    train_ss, cal_ss, rand_ss, mi_ss, weigh_ss = np.random.SeedSequence(args.seed).spawn(5)
+    if st["samples"] < 1 or min(st["random_pushes"], st["mi_pushes"]) < 0:
+        raise ValueError("scene and trial counts and samples must be >= 1, pushes >= 0")
+    return st
+
+
+def _learned(args: argparse.Namespace, st: Mapping[str, Any], out: Path
+             ) -> tuple[VisualPrior | ShapePrior, Rates, dict[str, Any]]:
+    """The clue (learned, perhaps weighed) and the MAP rates of a grid point, here."""
+    train_ss, cal_ss, _, _, weigh_ss = np.random.SeedSequence(args.seed).spawn(5)
     with tqdm(total=args.train_scenes + args.calibration_scenes, desc="learning",
               unit="scene") as bar:
-        prior, train_logs = learn(args.world, args.train_scenes, train_ss, bar, clue, weigh,
-                                  weigh_ss)
+        prior, train_logs = learn(args.world, args.train_scenes, train_ss, bar, st["clue"],
+                                  st["weigh_pushes"], weigh_ss)
         rates = calibrate_rates(args.world, args.calibration_scenes, 15, cal_ss, bar)
     weight_scores: dict[float, float] = {}
-    if weigh:
+    if st["weigh_pushes"]:
         with tqdm(total=len(WEIGHTS) * len(train_logs), desc="weighing the clue",
                   unit="session") as bar:
             prior, weight_scores = calibrate_weight(
                 prior, train_logs, np.random.default_rng(weigh_ss.spawn(1)[0]),
-                config=GibbsConfig(n_samples=args.samples, fixed_rates=rates), progress=bar)
-    args.out.mkdir(parents=True, exist_ok=True)
-    save_prior(prior, args.out / "visual_prior.json", scenes=args.train_scenes,
-               world=args.world)
+                config=GibbsConfig(n_samples=st["samples"], fixed_rates=rates), progress=bar)
+    out.mkdir(parents=True, exist_ok=True)
+    save_prior(prior, out / "visual_prior.json", scenes=args.train_scenes, world=args.world)
     if isinstance(prior, VisualPrior):
-        learned = {"sigma_m2": prior.sigma, "v_m2": prior.v}
+        learned: dict[str, Any] = {"sigma_m2": prior.sigma, "v_m2": prior.v}
     else:
         learned = {"shape_k0": prior.k0, "shape_nu0": prior.nu0, "shape_psi_m2": prior.psi}
     learned["clue_weight"] = prior.weight
     if weight_scores:
         learned["weight_pair_log_score"] = {str(w): round(v, 4) for w, v in weight_scores.items()}
-    config = GibbsConfig(n_samples=args.samples, fixed_rates=rates)
-    visual_of = {"blind": None, "visual": prior}
+    return prior, rates, learned
 
-    q_rand = {m: np.zeros((args.random_scenes, args.random_pushes + 1)) for m in MODELS}
-    for s, ss in enumerate(tqdm(rand_ss.spawn(args.random_scenes), desc="(a) random pushes",
-                                unit="scene")):
-        world_ss, rng_ss = ss.spawn(2)
-        rng = np.random.default_rng(rng_ss)
-        world = make_world(args.world, "cluster4", world_ss, max(args.random_pushes, 1))
-        try:
-            for t in range(args.random_pushes + 1):
-                part = choose("random", world, None, rng)[0] if t else None
-                if part is not None:
-                    world.push(part)
-                log = world.log()
-                for m in MODELS:
-                    post = sample_posterior(log, config, rng, visual=visual_of[m])
-                    q_rand[m][s, t] = _quality(log, post, runs, config, rng, visual_of[m])
-        finally:
-            world.close()
 
-    q_mi = {m: np.zeros((args.mi_trials, args.mi_pushes + 1)) for m in MODELS}
-    iso = {m: np.zeros((args.mi_trials, args.mi_pushes)) for m in MODELS}
-    bar = tqdm(total=args.mi_trials * len(MODELS) * args.mi_pushes, desc="(b) MI pushes",
-               unit="push")
-    for trial, ss in enumerate(mi_ss.spawn(args.mi_trials)):
-        world_ss, rng_ss = ss.spawn(2)
-        rng = np.random.default_rng(rng_ss)
-        world = make_world(args.world, "cluster3_isolated1", world_ss, max(args.mi_pushes, 1))
-        try:
-            saved = world.save()
-            for m in MODELS:
-                world.restore(saved)
-                for t in range(args.mi_pushes + 1):
-                    log = world.log()
-                    post = sample_posterior(log, config, rng, visual=visual_of[m])
-                    q_mi[m][trial, t] = _quality(log, post, runs, config, rng, visual_of[m])
-                    if t == args.mi_pushes:
-                        break
-                    part, _ = choose("mi", world, post, rng)
-                    if part is None:  # nothing within reach any more: the log stands
-                        iso[m][trial, t] = np.nan
-                    else:
-                        iso[m][trial, t] = log.ground_truth[part] == ISOLATED
-                        world.push(part)
-                    bar.update(1)
-        finally:
-            world.close()
-    bar.close()
+def run(args: argparse.Namespace) -> dict:
+    if min(args.train_scenes, args.random_scenes, args.mi_trials, args.calibration_scenes,
+           args.samples) < 1 or min(args.random_pushes, args.mi_pushes) < 0:
+        raise ValueError("scene and trial counts and samples must be >= 1, pushes >= 0")
+    started = time.perf_counter()
+    base = _settings(args, {})
+    out = Path(args.out)
+    grid = runner.parse_grid(getattr(args, "grid", []) or [], GRID)
+    learned_at: dict[str, tuple[Any, Rates, dict[str, Any]]] = {}
 
+    def folder(point: Mapping[str, Any]) -> Path:
+        return out / runner.point_label(point).replace(",", "_") if grid else out
+
+    def trials_at(point: Mapping[str, Any]) -> list[tuple[dict[str, Any], int]]:
+        st = _settings(args, point)
+        label = runner.point_label(point)
+        if label not in learned_at:
+            learned_at[label] = _learned(args, st, folder(point))
+        prior, rates, _ = learned_at[label]
+        common = {"world": args.world, "samples": st["samples"],
+                  "sampler_runs": st["sampler_runs"], "prior": _prior_json(prior),
+                  "rates": [float(x) for x in rates.as_array()]}
+        return ([({**common, "part": "random", "index": s,
+                   "random_pushes": st["random_pushes"]}, args.seed)
+                 for s in range(args.random_scenes)]
+                + [({**common, "part": "mi", "index": i, "mi_pushes": st["mi_pushes"]},
+                    args.seed) for i in range(args.mi_trials)])
+
+    def aggregate(point: Mapping[str, Any], outcomes: list[runner.Outcome], where: Path
+                  ) -> dict[str, Any]:
+        st = _settings(args, point)
+        _, rates, learned = learned_at[runner.point_label(point)]
+        return _aggregate(args, st, rates, learned, outcomes, where, started)
+
+    # the learning runs while the trials are listed: validate the grid before any of it
+    for values in runner.grid_points(grid):
+        _settings(args, values)
+    spec = {"world": args.world, "seed": args.seed, "train_scenes": args.train_scenes,
+            "calibration_scenes": args.calibration_scenes, "random_scenes": args.random_scenes,
+            "mi_trials": args.mi_trials, **base}
+    return runner.sweep(args, experiment="visual", ref="benchmarks.visual:trial", spec=spec,
+                        params=GRID, trials_at=trials_at, aggregate=aggregate, out=out)
+
+
+def _aggregate(args: argparse.Namespace, st: Mapping[str, Any], rates: Rates,
+               learned: dict[str, Any], outcomes: list[runner.Outcome], out: Path,
+               started: float) -> dict[str, Any]:
+    rand = [o.rows for o in outcomes if o.trial.config["part"] == "random"]
+    mi = [o.rows for o in outcomes if o.trial.config["part"] == "mi"]
+    q_rand = {m: np.array([r["quality"][m] for r in rand], float).reshape(
+        len(rand), st["random_pushes"] + 1) for m in MODELS}
+    q_mi = {m: np.array([r["quality"][m] for r in mi], float).reshape(
+        len(mi), st["mi_pushes"] + 1) for m in MODELS}
+    iso = {m: np.array([r["isolated"][m] for r in mi], float).reshape(len(mi), st["mi_pushes"])
+           for m in MODELS}
     curves = {f"random/{m}": curve(q_rand[m]) for m in MODELS}
     curves.update({f"mi/{m}": curve(q_mi[m]) for m in MODELS})
     curves.update({f"mi/{m}/on_isolated": curve(iso[m]) for m in MODELS})
     blind, vis = np.array(curves["random/blind"]["mean"]), np.array(curves["random/visual"]["mean"])
     figures = {
-        **learned, "clue": clue, "train_scenes": args.train_scenes,
+        **learned, "clue": st["clue"], "train_scenes": args.train_scenes,
         "random/quality_before_push/blind": float(blind[0]),
         "random/quality_before_push/visual": float(vis[0]),
         "random/visual_at_or_above_blind_every_push": bool(np.all(vis >= blind - 1e-9)),
@@ -206,24 +299,25 @@ def run(args: argparse.Namespace) -> dict:
         "map_rates": [round(float(x), 4) for x in rates.as_array()],
     }
     plots = [
-        plot_curves(args.out / "visual_random.png",
+        plot_curves(out / "visual_random.png",
                     {m: curves[f"random/{m}"] for m in MODELS}, xlabel="pushes",
                     ylabel="Fowlkes-Mallows", ylim=(0, 1.02),
                     title="cluster of four, random pushes (Fig. 14)"),
-        plot_curves(args.out / "visual_mi.png", {m: curves[f"mi/{m}"] for m in MODELS},
+        plot_curves(out / "visual_mi.png", {m: curves[f"mi/{m}"] for m in MODELS},
                     xlabel="pushes", ylabel="Fowlkes-Mallows", ylim=(0, 1.02),
                     title="three + one isolated, MI pushes (Fig. 15)"),
-        plot_curves(args.out / "visual_isolated.png",
+        plot_curves(out / "visual_isolated.png",
                     {m: curves[f"mi/{m}/on_isolated"] for m in MODELS}, xlabel="push",
                     ylabel="share on the isolated object", ylim=(0, 1.02),
                     title="pushes at the isolated object (Fig. 16)"),
     ]
-    cfg = {"world": args.world, "clue": clue, "seed": args.seed, "train_scenes": args.train_scenes,
-           "random_scenes": args.random_scenes, "random_pushes": args.random_pushes,
-           "mi_trials": args.mi_trials, "mi_pushes": args.mi_pushes, "samples": args.samples,
-           "calibration_scenes": args.calibration_scenes, "weigh_pushes": weigh,
-           "sampler_runs": runs, "J": 100, "K": 100, "alpha": 1.0}
+    cfg = {"world": args.world, "clue": st["clue"], "seed": args.seed,
+           "train_scenes": args.train_scenes, "random_scenes": len(rand),
+           "random_pushes": st["random_pushes"], "mi_trials": len(mi),
+           "mi_pushes": st["mi_pushes"], "samples": st["samples"],
+           "calibration_scenes": args.calibration_scenes, "weigh_pushes": st["weigh_pushes"],
+           "sampler_runs": st["sampler_runs"], "J": 100, "K": 100, "alpha": 1.0}
     raw = {"random": {m: q_rand[m].tolist() for m in MODELS},
            "mi": {m: q_mi[m].tolist() for m in MODELS},
            "on_isolated": {m: iso[m].tolist() for m in MODELS}}
-    return summary("visual", cfg, curves, figures, plots, started, args.out, raw)
+    return summary("visual", cfg, curves, figures, plots, started, out, raw)

@@ -23,6 +23,8 @@ BENCHES = {
     "visual": "benchmarks.visual",
     "server": "benchmarks.server",
     "operator": "benchmarks.operator",
+    "mi": "benchmarks.mi",
+    "runner": "benchmarks.runner_bench",
 }
 
 
@@ -42,7 +44,8 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--viser-port", type=int, default=None, help="3-D view port (default 8080)")
     p.add_argument("--db", default=None, help="SQLite file (default: under the user's data folder)")
     p.add_argument("--robot", default=None, help="'sim' or a 'module:Class' driver")
-    p.add_argument("--scene", default=None, help="scene name for the simulated robot")
+    p.add_argument("--scene", default=None, help="scene for the simulated robot: a built-in name "
+                   "(cluster4, ...) or a scene file (nudge.scene/1, .json)")
     p.add_argument("--seed", type=int, default=None)
 
 
@@ -66,12 +69,65 @@ def _add_reperceive(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="write the log here (default: stdout)")
 
 
+def _add_operators(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("operators", help="named operators: add (prints a token), revoke, list")
+    ops = p.add_subparsers(dest="op", required=True)
+    for name, what in (("add", "a new operator; prints their token once"),
+                       ("revoke", "revoke an operator's token")):
+        q = ops.add_parser(name, help=what)
+        q.add_argument("name", help="the operator's name (letters, digits, . _ -)")
+        q.add_argument("--db", default=None, help="SQLite file (default: the server's)")
+    q = ops.add_parser("list", help="list the operators")
+    q.add_argument("--db", default=None, help="SQLite file (default: the server's)")
+
+
+def _operators(args: argparse.Namespace) -> int:
+    import re
+    from pathlib import Path
+
+    from server.db import Store
+    from server.sessions.audit import ADMIN, new_token, token_hash
+    from server.settings import default_data_dir
+
+    db = Path(args.db) if args.db else default_data_dir() / "nudge.sqlite3"
+    if args.op != "add" and not db.exists():
+        raise ValueError(f"no database at {db}")
+    store = Store(db)
+    try:
+        if args.op == "list":
+            for o in store.operators():
+                print(f"{o['name']}\t{'revoked' if o['revoked'] else 'active'}")
+            return 0
+        if not re.fullmatch(r"[A-Za-z0-9._-]{1,64}", args.name) or args.name in (ADMIN, "auto", "anonymous"):
+            raise ValueError(f"bad operator name {args.name!r}: 1-64 letters, digits, . _ -, "
+                             "not admin, auto or anonymous")
+        if args.op == "add":
+            token = new_token()
+            store.add_operator(args.name, token_hash(token))
+            print(token)
+        else:
+            store.revoke_operator(args.name)
+            print(f"revoked {args.name}", file=sys.stderr)
+    finally:
+        store.close()
+    return 0
+
+
+def _add_sweeps(sub: argparse._SubParsersAction) -> None:
+    from benchmarks.sweeps import add_arguments
+
+    add_arguments(sub.add_parser("sweeps", help="list stored benchmark sweeps, or show one's "
+                                 "JSON summary (nudge sweeps show ID)"))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nudge", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_serve(sub)
     _add_segment(sub)
     _add_reperceive(sub)
+    _add_sweeps(sub)
+    _add_operators(sub)
     lib = sub.add_parser("library", help="the recognition object library: teach, list, rename, "
                          "delete, recognise (nudge library -h)", add_help=False)
     lib.add_argument("rest", nargs=argparse.REMAINDER, help="the library command and its flags")
@@ -116,6 +172,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.command == "bench":
             return _bench(args.name, args.rest)
+        if args.command == "sweeps":
+            from benchmarks.sweeps import command as sweeps_command
+
+            return sweeps_command(args)
         if args.command == "serve":
             from server.main import serve
 
@@ -124,6 +184,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from robots.inhand_library import main as library_main
 
             return library_main(args.rest, prog="nudge library")
+        if args.command == "operators":
+            return _operators(args)
         if args.command == "reperceive":
             from robots.reperceive import run_reperceive
 

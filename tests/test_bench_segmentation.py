@@ -1,4 +1,5 @@
-"""The segmentation benchmark at smoke size: the DESIGN.md JSON shape, a plot, provenance."""
+"""The segmentation and visual benchmarks at smoke size: the DESIGN.md JSON shape, a plot,
+provenance (their trials through `benchmarks.runner`, stored in the test's own sweep store)."""
 
 import json
 
@@ -7,7 +8,7 @@ from server.cli import main
 
 def test_segmentation_bench_smoke(tmp_path, capsys):
     code = main(["bench", "segmentation", "--scenes", "2", "--pushes", "3", "--samples", "50",
-                 "--out", str(tmp_path)])
+                 "--out", str(tmp_path), "--sweep-db", str(tmp_path / "sweeps.db")])
     out = capsys.readouterr().out
     assert code == 0
     res = json.loads(out)
@@ -29,7 +30,8 @@ def test_visual_bench_with_the_shape_clue_smoke(tmp_path, capsys):
     code = main(["bench", "visual", "--world", "synthetic", "--clue", "shape",
                  "--train-scenes", "3", "--random-scenes", "1", "--random-pushes", "2",
                  "--mi-trials", "1", "--mi-pushes", "1", "--calibration-scenes", "1",
-                 "--samples", "30", "--out", str(tmp_path)])
+                 "--samples", "30", "--out", str(tmp_path),
+                 "--sweep-db", str(tmp_path / "sweeps.db")])
     res = json.loads(capsys.readouterr().out)
     assert code == 0 and res["config"]["clue"] == "shape"
     f = res["figures"]
@@ -41,7 +43,8 @@ def test_visual_bench_weighs_the_clue_and_averages_posteriors(tmp_path, capsys):
     code = main(["bench", "visual", "--world", "synthetic", "--train-scenes", "3",
                  "--random-scenes", "1", "--random-pushes", "2", "--mi-trials", "1",
                  "--mi-pushes", "1", "--calibration-scenes", "1", "--samples", "30",
-                 "--weigh-pushes", "3", "--sampler-runs", "2", "--out", str(tmp_path)])
+                 "--weigh-pushes", "3", "--sampler-runs", "2", "--out", str(tmp_path),
+                 "--sweep-db", str(tmp_path / "sweeps.db")])
     res = json.loads(capsys.readouterr().out)
     assert code == 0 and res["config"]["weigh_pushes"] == 3 and res["config"]["sampler_runs"] == 2
     f = res["figures"]
