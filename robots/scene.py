@@ -11,7 +11,8 @@ This module is pure (numpy/scipy); `robots.sim` builds the scene in pybullet.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import zlib
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -23,14 +24,57 @@ SCENES = ("cluster4", "cluster3_far2", "cluster3_isolated1", "cluster5")
 
 
 @dataclass(frozen=True)
+class Model:
+    """A user's model (`robots.scene_file`): a URDF (one object, whatever its links) or a
+    mesh (OBJ/STL) with its mass.
+
+    kind "urdf" or "mesh"; path absolute; scale; texture "auto", "none" or an image path;
+    mass kg (mesh only); box: (length, width, height, dx, dy, z_bottom) metres, its bounding
+    box at yaw 0 with the body's origin at 0: extents, the box centre's offset from the
+    origin in the table plane and the bottom's height (`robots.model_bounds`)."""
+
+    kind: str
+    path: str
+    scale: float = 1.0
+    texture: str = "auto"
+    mass: float = 0.0
+    box: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
 class Placement:
-    """One object on the table: catalogue name, (x, y) of its centre in the robot frame
-    (metres) and yaw about z (radians)."""
+    """One object on the table: its name (a catalogue name, or a model's), (x, y) of its
+    footprint's centre in the robot frame (metres), yaw about z (radians), and for a user's
+    model its `Model`."""
 
     name: str
     x: float
     y: float
     yaw: float
+    model: Model | None = None
+
+    def shape(self) -> ObjectSpec:
+        """The object's catalogue entry, or for a model a box of its bounding box (for
+        footprints; the hue of its seeded print comes from its name)."""
+        if self.model is None:
+            return spec(self.name)
+        length, width, height = self.model.box[:3]
+        hue = (zlib.crc32(self.name.encode()) % 1000) / 1000.0
+        return ObjectSpec(self.name, "box", (length, width, height), max(self.model.mass, 0.01), hue)
+
+    def to_dict(self) -> dict:
+        d = {"name": self.name, "x": self.x, "y": self.y, "yaw": self.yaw}
+        if self.model is not None:
+            d["model"] = asdict(self.model)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Placement:
+        m = d.get("model")
+        model = None if m is None else Model(str(m["kind"]), str(m["path"]), float(m["scale"]),
+                                             str(m["texture"]), float(m["mass"]),
+                                             tuple(float(v) for v in m["box"]))
+        return cls(str(d["name"]), float(d["x"]), float(d["y"]), float(d["yaw"]), model)
 
 
 @dataclass(frozen=True)
@@ -55,7 +99,7 @@ class SceneSpec:
     def to_dict(self) -> dict:
         return {
             "name": self.name, "seed": self.seed,
-            "objects": [vars(p) for p in self.objects],
+            "objects": [p.to_dict() for p in self.objects],
             "operator_moves": [vars(m) for m in self.operator_moves],
         }
 
@@ -63,8 +107,7 @@ class SceneSpec:
     def from_dict(cls, d: dict) -> SceneSpec:
         return cls(
             str(d["name"]), int(d["seed"]),
-            tuple(Placement(str(p["name"]), float(p["x"]), float(p["y"]), float(p["yaw"]))
-                  for p in d["objects"]),
+            tuple(Placement.from_dict(p) for p in d["objects"]),
             tuple(OperatorMove(int(m["index"]), float(m["x"]), float(m["y"]), float(m["yaw"]))
                   for m in d.get("operator_moves", [])),
         )

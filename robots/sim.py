@@ -16,6 +16,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -23,10 +24,10 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 
-from robots.catalogue import ObjectSpec, spec, write_assets
+from robots.catalogue import ObjectSpec, texture, write_assets
 from robots.config import RobotConfig, ViewPose, WorkspaceConfig
 from robots.protocol import Observation, PushResult, RGBDFrame, RobotState
-from robots.scene import Placement, SceneSpec, generate_scene
+from robots.scene import SCENES, Placement, SceneSpec, generate_scene
 
 _DT = 1.0 / 240.0
 _HOME = (0.0, 0.5, 0.0, -1.6, 0.0, 1.05, 0.0)
@@ -153,10 +154,11 @@ class PybulletRobot:
         self._lower = np.array([i[8] for i in info])
         self._upper = np.array([i[9] for i in info])
         self._set_joints(np.array(_HOME))
+        self._posture = np.array(_HOME)  # for display: see `display_joints`
         self._bodies: list[int] = []
         self._links: list[tuple[int, int, int]] = []  # (object index, body, link) per link
         for k, placement in enumerate(self.scene.objects):
-            body = self._spawn(spec(placement.name), placement)
+            body = self._spawn(placement.shape(), placement)
             self._bodies.append(body)
             n = pb.getNumJoints(body, physicsClientId=c)
             for link in range(-1, n):
@@ -189,7 +191,42 @@ class PybulletRobot:
             col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=obj.size[0], physicsClientId=c)
         return col, vis
 
+    def _spawn_model(self, p: Placement) -> int:
+        """A user's model (`robots.scene.Model`) resting on the table with its footprint's
+        centre at (p.x, p.y) and yaw p.yaw, textured as the scene file says."""
+        from robots.model_bounds import spawn_model
+
+        m = p.model
+        assert m is not None
+        _, _, _, dx, dy, z_bottom = m.box
+        c, si = np.cos(p.yaw), np.sin(p.yaw)
+        origin = [p.x - (c * dx - si * dy), p.y - (si * dx + c * dy),
+                  self._config.table_height - z_bottom + 0.001]
+        quat = pb.getQuaternionFromEuler([0, 0, p.yaw])
+        body = spawn_model(pb, self._cid, m.kind, m.path, m.scale, m.mass, origin, list(quat))
+        if body < 0:
+            raise RuntimeError(f"pybullet could not load {m.path}")
+        if m.texture != "none":
+            for lk in range(-1, pb.getNumJoints(body, physicsClientId=self._cid)):
+                key = f"{p.name}#{lk}"
+                if key not in self._textures:
+                    if m.texture == "auto":
+                        # the catalogue's seeded print (shows on models with texture coordinates)
+                        img = texture(p.shape(), 256, lk + 1)
+                        path = self._assets / f"{key.replace('#', '_')}.png"
+                        import cv2
+
+                        cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                    else:
+                        path = Path(m.texture)
+                    self._textures[key] = [pb.loadTexture(str(path), physicsClientId=self._cid)]
+                pb.changeVisualShape(body, lk, textureUniqueId=self._textures[key][0],
+                                     rgbaColor=[1, 1, 1, 1], physicsClientId=self._cid)
+        return body
+
     def _spawn(self, obj: ObjectSpec, p: Placement) -> int:
+        if p.model is not None:
+            return self._spawn_model(p)
         c = self._cid
         col, vis = self._shapes(obj)
         z = self._config.table_height + obj.height / 2 + 0.001
@@ -269,8 +306,10 @@ class PybulletRobot:
         self.close()
 
     def reset(self, seed: int | None = None, scene: str | None = None) -> None:
-        """Rebuild the scene (the same seed gives the same scene); clears the stop."""
-        if seed is not None or scene is not None:
+        """Rebuild the scene (the same seed gives the same scene; a scene from a file is
+        rebuilt as it is); clears the stop."""
+        built_in = scene is not None or (seed is not None and self.scene.name in SCENES)
+        if built_in:
             self.scene = generate_scene(scene or self.scene.name,
                                         self.scene.seed if seed is None else seed)
         self._stop.clear()
@@ -293,6 +332,7 @@ class PybulletRobot:
         T_robot_flange_goal = T_robot_camera_goal @ np.linalg.inv(cfg.hand_eye)
         q = self._ik(self.FLANGE_LINK, T_robot_flange_goal[:3, 3], T_robot_flange_goal[:3, :3])
         self._set_joints(q)
+        self._posture = q.copy()
         T_robot_camera = self.flange_pose() @ cfg.hand_eye
         return self.render(T_robot_camera)
 
@@ -353,6 +393,7 @@ class PybulletRobot:
             reason, fmax2, travelled = self._push_line(start, end, R_down)
             fmax = max(fmax, fmax2)
         here = self.tip_position()
+        self._posture = self.joint_positions()
         if not self._stop.is_set():
             self._move_line(here, here + up, R_down, 0.3, stop_on=None)
             self._settle(cfg.settle_seconds)
@@ -458,6 +499,24 @@ class PybulletRobot:
         return np.array([pb.getJointState(self._arm, j, physicsClientId=self._cid)[0]
                          for j in self._joints])
 
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The arm's joint names, as in its URDF, in the order of `joint_positions`."""
+        return tuple(pb.getJointInfo(self._arm, j, physicsClientId=self._cid)[1].decode()
+                     for j in self._joints)
+
+    def display_joints(self) -> np.ndarray:
+        """(7,) radians: the arm's posture at the end of its latest motion, for display: the
+        last view of an observation, or the end of a push stroke (before it retracted and
+        went home)."""
+        return self._posture.copy()
+
+    def base_pose(self) -> np.ndarray:
+        """(4, 4) T_robot_base: the arm's base on the table top."""
+        T = np.eye(4)
+        T[2, 3] = self._config.table_height
+        return T
+
     def flange_pose(self) -> np.ndarray:
         """(4, 4) T_robot_flange from forward kinematics."""
         s = pb.getLinkState(self._arm, self.FLANGE_LINK, computeForwardKinematics=True,
@@ -514,12 +573,12 @@ class PybulletRobot:
         """Put object `index` at (x, y, yaw) by hand (an operator move; not a push)."""
         if not 0 <= index < len(self._bodies):
             raise ValueError(f"no object {index}")
-        obj = spec(self.scene.objects[index].name)
+        placement = self.scene.objects[index]
         body = self._bodies[index]
         # Rebuild the body at its new place: resetting a multibody base alone would leave
         # its links' joint state as it was.
         pb.removeBody(body, physicsClientId=self._cid)
-        new = self._spawn(obj, Placement(obj.name, x, y, yaw))
+        new = self._spawn(placement.shape(), replace(placement, x=x, y=y, yaw=yaw))
         self._bodies[index] = new
         self._links = [(k, new if k == index else b, lk) for k, b, lk in self._links]
         self._link_index = {(b, lk): i for i, (_, b, lk) in enumerate(self._links)}

@@ -22,7 +22,7 @@ from fastapi.staticfiles import StaticFiles
 from core.provenance import code_version
 from server.db import Store
 from server.robot_process import RobotError
-from server.routers import actions, labels, live, sessions, visual_prior
+from server.routers import actions, labels, live, replay, scenes, sessions, visual_prior
 from server.sessions import Refused, SessionManager
 from server.settings import Settings
 
@@ -124,7 +124,8 @@ def create_app(settings: Settings) -> FastAPI:
             return JSONResponse({"detail": "request body too large"}, status_code=413)
         return await call_next(request)
 
-    for r in (sessions.router, actions.router, labels.router, live.router, visual_prior.router):
+    for r in (sessions.router, actions.router, labels.router, replay.router, scenes.router,
+              live.router, visual_prior.router):
         app.include_router(r)
     app.mount("/static", StaticFiles(directory=str(live.WEB_DIR)), name="static")
     return app

@@ -69,6 +69,40 @@ CREATE TABLE IF NOT EXISTS annotations (
     record_json TEXT NOT NULL,
     at REAL NOT NULL
 );
+-- every labelling act with the labels before and after it: undo sets `before` and marks it
+-- undone, redo sets `after` again; a new act drops the undone ones (the redo list)
+CREATE TABLE IF NOT EXISTS label_history (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+    act TEXT NOT NULL,
+    operator TEXT,
+    before_json TEXT NOT NULL,
+    after_json TEXT NOT NULL,
+    undone INTEGER NOT NULL DEFAULT 0,
+    at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS audit (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    session_id TEXT NOT NULL REFERENCES sessions(id) ON DELETE CASCADE,
+    at REAL NOT NULL,
+    operator TEXT,
+    act TEXT NOT NULL,
+    proposal_id TEXT,
+    detail_json TEXT
+);
+-- scene files uploaded over REST (nudge.scene/1), by name
+CREATE TABLE IF NOT EXISTS scenes (
+    name TEXT PRIMARY KEY,
+    record_json TEXT NOT NULL,
+    created REAL NOT NULL
+);
+-- named operators: only a hash of each token is kept
+CREATE TABLE IF NOT EXISTS operators (
+    name TEXT PRIMARY KEY,
+    token_sha256 TEXT NOT NULL UNIQUE,
+    created REAL NOT NULL,
+    revoked REAL
+);
 """
 
 
@@ -149,11 +183,15 @@ class Store:
         labels: dict[str, Any] | None = None,
         steps: list[dict[str, Any]] | None = None,
         visual: dict[str, Any] | None = None,
+        scene_state: Any = None,
+        step_states: list[Any] | None = None,
+        obj: str | None = None,
     ) -> None:
+        """A new session (with `steps`, and their `step_states`, for imports and branches)."""
         stmts: list[tuple[str, tuple[Any, ...]]] = [
             (
                 "INSERT INTO sessions (id, kind, scene, seed, mode, source, created, log_json,"
-                " labels_json, visual_json) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                " labels_json, visual_json, scene_state, object) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
                 (
                     id,
                     kind,
@@ -165,12 +203,16 @@ class Store:
                     None if log_json is None else dumps(log_json),
                     dumps(labels or {}),
                     None if visual is None else dumps(visual),
+                    None if scene_state is None else dumps(scene_state),
+                    obj,
                 ),
             )
         ]
         for t, record in enumerate(steps or []):
+            st = None if step_states is None or step_states[t] is None else dumps(step_states[t])
             stmts.append(
-                ("INSERT INTO steps (session_id, t, record_json) VALUES (?,?,?)", (id, t, dumps(record)))
+                ("INSERT INTO steps (session_id, t, record_json, scene_state) VALUES (?,?,?,?)",
+                 (id, t, dumps(record), st))
             )
         self._tx(stmts, durable=True)
 
@@ -268,25 +310,163 @@ class Store:
         ]
         self._tx(stmts, durable=True)
 
+    def step_scene_state(self, session_id: str, t: int) -> Any:
+        """The scene stored with step record t ({"episode", "view"}), or None."""
+        with self._lock:
+            row = self._conn.execute(
+                "SELECT scene_state FROM steps WHERE session_id=? AND t=?", (session_id, t)).fetchone()
+        return None if row is None or row[0] is None else json.loads(row[0])
+
+    def proposals_at(self, session_id: str, made_at_step: int) -> list[dict[str, Any]]:
+        """The proposals made for the state after `made_at_step` actions, oldest first."""
+        with self._lock:
+            rows = self._conn.execute(
+                "SELECT proposal_id, status, record_json FROM proposals"
+                " WHERE session_id=? AND made_at_step=? ORDER BY at", (session_id, made_at_step),
+            ).fetchall()
+        return [{"proposal_id": p, "status": st, **json.loads(r)} for p, st, r in rows]
+
     # ------------------------------------------------------------ labels, history
 
     def set_labels(
-        self, session_id: str, labels: dict[str, Any], change: dict[str, Any], obj: str | None
+        self,
+        session_id: str,
+        labels: dict[str, Any],
+        change: dict[str, Any],
+        obj: str | None,
+        *,
+        before: dict[str, Any] | None = None,
+        act: str = "label",
+        operator: str | None = None,
     ) -> None:
-        """The merged labels (and recognition object) plus the annotation that made them."""
-        self._tx(
-            [
-                (
-                    "UPDATE sessions SET labels_json=?, object=? WHERE id=?",
-                    (dumps(labels), obj, session_id),
-                ),
-                (
+        """The merged labels (and recognition object), the annotation that made them and, with
+        `before` ({"labels", "object"} as they were), an undoable entry in the label history
+        (which drops what was undone: a new act ends the redo list); one transaction."""
+        now = time.time()
+        stmts: list[tuple[str, tuple[Any, ...]]] = [
+            ("UPDATE sessions SET labels_json=?, object=? WHERE id=?", (dumps(labels), obj, session_id)),
+            ("INSERT INTO annotations (session_id, record_json, at) VALUES (?,?,?)",
+             (session_id, dumps({**change, "act": act, "operator": operator}), now)),
+        ]
+        if before is not None:
+            stmts += [
+                ("DELETE FROM label_history WHERE session_id=? AND undone=1", (session_id,)),
+                ("INSERT INTO label_history (session_id, act, operator, before_json, after_json, at)"
+                 " VALUES (?,?,?,?,?,?)",
+                 (session_id, act, operator, dumps(before), dumps({"labels": labels, "object": obj}), now)),
+            ]
+        self._tx(stmts, durable=True)
+
+    def label_counts(self, session_id: str) -> tuple[int, int]:
+        """(acts that can be undone, acts that can be redone)."""
+        with self._lock:
+            rows = dict(self._conn.execute(
+                "SELECT undone, COUNT(*) FROM label_history WHERE session_id=? GROUP BY undone",
+                (session_id,)).fetchall())
+        return int(rows.get(0, 0)), int(rows.get(1, 0))
+
+    def undo_labels(self, session_id: str, *, redo: bool = False,
+                    operator: str | None = None) -> dict[str, Any] | None:
+        """Undo the newest labelling act (or, `redo`, redo the oldest undone one): the labels
+        and object it leaves ({"labels", "object", "act"}), stored in one transaction; None
+        when there is nothing to undo (redo)."""
+        with self._lock:
+            self._conn.execute("PRAGMA synchronous=FULL")
+            self._conn.execute("BEGIN IMMEDIATE")
+            try:
+                if redo:
+                    row = self._conn.execute(
+                        "SELECT id, after_json, act FROM label_history WHERE session_id=? AND undone=1"
+                        " ORDER BY id LIMIT 1", (session_id,)).fetchone()
+                else:
+                    row = self._conn.execute(
+                        "SELECT id, before_json, act FROM label_history WHERE session_id=? AND undone=0"
+                        " ORDER BY id DESC LIMIT 1", (session_id,)).fetchone()
+                if row is None:
+                    self._conn.execute("ROLLBACK")
+                    return None
+                entry_id, state_json, act = row
+                state = json.loads(state_json)
+                self._conn.execute("UPDATE label_history SET undone=? WHERE id=?",
+                                   (0 if redo else 1, entry_id))
+                self._conn.execute("UPDATE sessions SET labels_json=?, object=? WHERE id=?",
+                                   (dumps(state["labels"]), state["object"], session_id))
+                self._conn.execute(
                     "INSERT INTO annotations (session_id, record_json, at) VALUES (?,?,?)",
-                    (session_id, dumps(change), time.time()),
-                ),
-            ],
-            durable=True,
-        )
+                    (session_id, dumps({"act": "redo" if redo else "undo", "of": act,
+                                        "operator": operator, "labels": state["labels"]}),
+                     time.time()))
+            except BaseException:
+                self._conn.execute("ROLLBACK")
+                raise
+            self._conn.execute("COMMIT")
+        return {**state, "act": act}
+
+    # ------------------------------------------------------------------- audit
+
+    def add_audit(self, session_id: str, entry: dict[str, Any]) -> None:
+        """One act of the audit trail (durable: it is written once the act is done)."""
+        self._tx([("INSERT INTO audit (session_id, at, operator, act, proposal_id, detail_json)"
+                   " VALUES (?,?,?,?,?,?)",
+                   (session_id, entry["at"], entry.get("operator"), entry["act"],
+                    entry.get("proposal_id"), dumps(entry.get("detail"))))], durable=True)
+
+    def audit(self, session_id: str) -> list[dict[str, Any]]:
+        with self._lock:
+            rows = self._conn.execute(
+                "SELECT at, operator, act, proposal_id, detail_json FROM audit WHERE session_id=?"
+                " ORDER BY id", (session_id,)).fetchall()
+        return [{"at": a, "operator": o, "act": act, "proposal_id": p,
+                 "detail": None if d is None else json.loads(d)} for a, o, act, p, d in rows]
+
+    # ------------------------------------------------------------------ scenes
+
+    def add_scene(self, name: str, record: dict[str, Any]) -> None:
+        """Keep an uploaded scene file; ValueError if the name is taken."""
+        with self._lock:
+            taken = self._conn.execute("SELECT 1 FROM scenes WHERE name=?", (name,)).fetchone()
+        if taken:
+            raise ValueError(f"a scene named {name!r} exists")
+        self._tx([("INSERT INTO scenes (name, record_json, created) VALUES (?,?,?)",
+                   (name, dumps(record), time.time()))], durable=True)
+
+    def scenes(self) -> dict[str, dict[str, Any]]:
+        """Uploaded scene files by name, oldest first."""
+        with self._lock:
+            rows = self._conn.execute("SELECT name, record_json FROM scenes ORDER BY created").fetchall()
+        return {n: json.loads(r) for n, r in rows}
+
+    # --------------------------------------------------------------- operators
+
+    def add_operator(self, name: str, token_sha256: str) -> None:
+        """A named operator (a revoked name may be given a new token)."""
+        with self._lock:
+            row = self._conn.execute("SELECT revoked FROM operators WHERE name=?", (name,)).fetchone()
+        if row is not None and row[0] is None:
+            raise ValueError(f"operator {name!r} exists; revoke it first to give a new token")
+        self._tx([("INSERT OR REPLACE INTO operators (name, token_sha256, created, revoked)"
+                   " VALUES (?,?,?,NULL)", (name, token_sha256, time.time()))], durable=True)
+
+    def revoke_operator(self, name: str) -> None:
+        with self._lock:
+            row = self._conn.execute("SELECT revoked FROM operators WHERE name=?", (name,)).fetchone()
+        if row is None or row[0] is not None:
+            raise ValueError(f"no operator {name!r} to revoke")
+        self._tx([("UPDATE operators SET revoked=? WHERE name=?", (time.time(), name))], durable=True)
+
+    def operator_of(self, token_sha256: str) -> str | None:
+        """The name whose live token has this hash, or None."""
+        with self._lock:
+            row = self._conn.execute(
+                "SELECT name FROM operators WHERE token_sha256=? AND revoked IS NULL",
+                (token_sha256,)).fetchone()
+        return None if row is None else str(row[0])
+
+    def operators(self) -> list[dict[str, Any]]:
+        with self._lock:
+            rows = self._conn.execute(
+                "SELECT name, created, revoked FROM operators ORDER BY name").fetchall()
+        return [{"name": n, "created": c, "revoked": r} for n, c, r in rows]
 
     def add_proposal(self, session_id: str, proposal_id: str, made_at_step: int, record: dict) -> None:
         self._tx(

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import secrets
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from server.sessions import Session, SessionManager
+from server.sessions.audit import ACTOR, ADMIN, token_hash
 
 _bearer = HTTPBearer(auto_error=False, description="the operator token (NUDGE_OPERATOR_TOKEN)")
 
@@ -34,19 +35,46 @@ async def get_session(
 SessionDep = Annotated[Session, Depends(get_session)]
 
 
+def operator_of(app: Any, token: str) -> str | None:
+    """The operator a token belongs to: "admin" for NUDGE_OPERATOR_TOKEN (constant-time
+    comparison), a named operator's name (`nudge operators add`), or None."""
+    expected = app.state.settings.operator_token
+    if secrets.compare_digest(token.encode(), expected.encode()):
+        return ADMIN
+    return app.state.manager.store.operator_of(token_hash(token))
+
+
 async def require_operator(
     request: Request,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-) -> None:
-    """401 without a bearer token, 403 with a wrong one (constant-time comparison)."""
+) -> str:
+    """The operator's name; 401 without a bearer token, 403 with a wrong or revoked one. The
+    name is also set in `ACTOR` for the acts of this request (the audit trail)."""
     if credentials is None or credentials.scheme.lower() != "bearer":
         raise HTTPException(
             401, "this act needs the operator token: Authorization: Bearer <token>",
             headers={"WWW-Authenticate": "Bearer"},
         )
-    expected = request.app.state.settings.operator_token
-    if not secrets.compare_digest(credentials.credentials.encode(), expected.encode()):
+    name = operator_of(request.app, credentials.credentials)
+    if name is None:
         raise HTTPException(403, "wrong operator token")
+    ACTOR.set(name)
+    return name
+
+
+async def optional_operator(
+    request: Request,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> str:
+    """Who asks, for acts anyone may do (stop): the operator of a valid token, else
+    "anonymous"."""
+    name = None
+    if credentials is not None and credentials.scheme.lower() == "bearer":
+        name = operator_of(request.app, credentials.credentials)
+    ACTOR.set(name or "anonymous")
+    return name or "anonymous"
 
 
 Operator = Depends(require_operator)
+OperatorName = Annotated[str, Depends(require_operator)]
+Anyone = Annotated[str, Depends(optional_operator)]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 from typing import Any
 
 from server.settings import Settings, settings_from_args
@@ -17,6 +18,9 @@ def serve(args: Any) -> int:
     from server.app import create_app
 
     settings: Settings = settings_from_args(args)
+    if settings.scene and settings.scene.lower().endswith(".json"):
+        # a scene file: the robot process reads it, wherever it runs from
+        settings = settings.model_copy(update={"scene": str(Path(settings.scene).resolve())})
     if settings.robot not in SEGMENTATION_EPISODES and settings.robot != "none" and ":" not in settings.robot:
         raise ValueError(
             f"unknown robot {settings.robot!r}: use 'sim', 'synthetic', 'none' or 'module:Factory'"

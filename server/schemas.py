@@ -86,8 +86,11 @@ class ViewFocus(_In):
     """Which session the 3-D view shows."""
 
     session_id: Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{1,32}$")]
-    #: how parts are coloured: cycling posterior samples, the consensus, or uncertainty
-    colouring: Literal["samples", "consensus", "uncertainty"] | None = None
+    #: how parts are coloured: posterior samples, the consensus, uncertainty, or the pair
+    #: probability with the selected part
+    colouring: Literal["samples", "consensus", "uncertainty", "pair"] | None = None
+    #: show the state after this many actions (a replay) instead of the live one
+    at: Annotated[int, Field(ge=0, le=100_000)] | None = None
 
 
 # --------------------------------------------------------------------------------- outputs
@@ -133,6 +136,46 @@ class VisualPriorState(_Out):
     prior: VisualPriorOut | None
 
 
+class SceneOut(_Out):
+    name: str
+    source: Literal["built-in", "file", "uploaded"]
+    objects: int | None = Field(None, description="objects in the scene (files: as listed)")
+    uploaded_by: str | None = None
+
+
+class BranchOrigin(_Out):
+    session: str
+    at: int
+
+
+class AuditEntry(_Out):
+    at: float = Field(description="seconds since the epoch")
+    operator: str | None = Field(description="the operator's name; 'auto' for the session's own "
+                                             "loop, 'anonymous' for a stop without a token")
+    act: str
+    proposal_id: str | None
+    detail: Any = None
+
+
+class Branch(_In):
+    """Branch a new session from the state after `at` actions."""
+
+    at: Annotated[int, Field(ge=0, le=100_000)]
+
+
+class WhoAmI(_Out):
+    operator: str
+
+
+class CompareOut(_Out):
+    """Fowlkes-Mallows per step (index 0: before any action) of each method on the session's
+    log against its labels (null where fewer than two labelled parts are born)."""
+
+    steps: list[int]
+    methods: dict[str, list[float | None]]
+    labelled: int
+
+
 class SessionOut(_Out):
     """One session's state."""
 
@@ -152,6 +195,8 @@ class SessionOut(_Out):
     labelled: int
     operator_pages: int
     created: float = Field(description="seconds since the epoch")
+    branched_from: BranchOrigin | None = Field(
+        default=None, description="the session and step this one was branched from")
     visual_prior: VisualPriorOut | None = Field(
         default=None, description="the spatial clue this session's sampler uses (fixed when it was made)")
 
@@ -175,6 +220,20 @@ class Candidate(_Out):
     direction: list[float] | None = None
     viewpoint: list[float] | None = None
     gain: float
+    gain_se: float | None = Field(None, description="segmentation: the gain's Monte Carlo "
+                                                    "standard error, nats")
+
+
+class StopOut(_Out):
+    """The stopping rule: `done` when no push is expected to gain more than `threshold` nats
+    (each push judged by gain + 2 standard errors, `bound` the largest)."""
+
+    done: bool
+    part: int | None
+    gain: float
+    se: float
+    bound: float
+    threshold: float
 
 
 class FailedProposal(_Out):
@@ -194,6 +253,15 @@ class ProposalOut(_Out):
     failed: list[FailedProposal] = Field(
         default_factory=list,
         description="the proposals of this state the robot refused or failed on, newest first")
+    done: StopOut | None = Field(None, description="segmentation: the stopping rule's verdict")
+
+
+class KnnGuess(_Out):
+    """The vision-only kNN baseline's guess (k = 3, every view so far): the object and its
+    probability under the baseline."""
+
+    object: str
+    probability: float
 
 
 class StepOut(_Out):
@@ -206,9 +274,11 @@ class StepOut(_Out):
     observed: list[int | None] = Field(description="1 moved, 0 still, null not seen")
     new_parts: list[int]
     proposal_id: str | None
+    operator: str | None = Field(None, description="who did it ('auto': the session's own loop)")
     at: float
     probabilities: list[float] | None = Field(None, description="recognition: P(object) after it")
     entropy: float | None = Field(None, description="recognition: entropy of P(object), nats")
+    knn: KnnGuess | None = Field(None, description="recognition: the kNN baseline's guess after it")
 
 
 class StepResult(_Out):
@@ -237,6 +307,8 @@ class PartsOut(_Out):
 class GroundTruthOut(_Out):
     labels: dict[str, int | str] = Field(description="part id -> label, labelled parts only")
     object: str | None = None
+    undo: int = Field(description="labelling acts that can be undone (the history is stored)")
+    redo: int = Field(description="undone labelling acts that can be redone")
 
 
 class QualityOut(_Out):

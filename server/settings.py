@@ -47,6 +47,10 @@ class Settings(BaseSettings):
     samples: int = Field(200, ge=10, le=100_000)
     #: candidate pushes ranked by mutual information (the best, then runners-up).
     alternatives: int = Field(5, ge=1, le=50)
+    #: segmentation: the proposal says "done" once no push is expected to gain more than this
+    #: (nats, judged by gain + 2 standard errors: `core.segmentation.policy.stop_decision`);
+    #: auto mode pauses there. 0 says done only when nothing is left to gain.
+    stop_below: float = Field(0.02, ge=0.0, le=100.0, allow_inf_nan=False)
     #: start the viser 3-D view (off in some tests).
     viewer: bool = True
     #: on a database with no sessions, open a segmentation session on the default scene at

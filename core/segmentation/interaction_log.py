@@ -81,6 +81,22 @@ class InteractionLog:
             raise ValueError(f"prefix length {t} outside 0..{self.n_steps}")
         return replace(self, actions=self.actions[:t], observed=self.observed[:t])
 
+    def at(self, t: int) -> InteractionLog:
+        """The log as it was once t steps were done: its first t steps and only the parts
+        born by then (ids are given in order of birth, so these are ids 0..n-1). The live
+        session's log after step t equals this, so a belief of it is the belief shown then."""
+        if not 0 <= t <= self.n_steps:
+            raise ValueError(f"step {t} outside 0..{self.n_steps}")
+        n = int(np.count_nonzero(self.born <= t))
+        if not np.all(self.born[:n] <= t):
+            raise ValueError("parts are not numbered in order of birth")
+        gt = None if self.ground_truth is None else self.ground_truth[:n]
+        return replace(
+            self, n_parts=n, actions=self.actions[:t], observed=self.observed[:t, :n],
+            positions=None if self.positions is None else self.positions[:n],
+            born=self.born[:n], ground_truth=gt,
+        )
+
     def append(self, action: int, observed: np.ndarray) -> InteractionLog:
         """A new log with one more step."""
         obs = np.asarray(observed, dtype=np.int8).reshape(1, self.n_parts)

@@ -30,12 +30,19 @@ def parse_object_scene(scene: str | None) -> tuple[str, str | None]:
 
 
 def check_segmentation_scene(scene: str | None) -> str:
-    """The pybullet scene's name (default cluster4); ValueError for an unknown one."""
+    """The pybullet scene: a built-in name (default cluster4) or a scene file
+    (`nudge.scene/1`, a path ending in .json), which is read and checked in full (objects,
+    files, overlaps, reach). ValueError for an unknown name or a bad file, naming the field."""
     from robots.scene import SCENES
+    from robots.scene_file import is_scene_file, load_scene_file
 
     name = scene or DEFAULT_SEGMENTATION_SCENE
+    if is_scene_file(name):
+        load_scene_file(name)
+        return name
     if name not in SCENES:
-        raise ValueError(f"unknown scene {name!r}; known: {', '.join(SCENES)}")
+        raise ValueError(f"unknown scene {name!r}; known: {', '.join(SCENES)}, or a scene file "
+                         "(nudge.scene/1, .json)")
     return name
 
 

@@ -35,6 +35,8 @@ from robots.episodes.scenes import check_segmentation_scene
 from robots.episodes.types import FirstLook, PartsView, PlannedPush, PushOutcome
 from robots.protocol import Observation, Robot
 from robots.recording import Recorder
+from robots.scene import SceneSpec
+from robots.scene_file import is_scene_file, load_scene_file
 from robots.sim import PybulletRobot
 
 #: Image size of the episode's camera: 3 views at 320 x 240 cost about 0.1 s to render here.
@@ -80,6 +82,7 @@ class RobotEpisode:
         self._truth: dict[str, Any] = {}
         self.true_moved = np.zeros(0, bool)
         self.last_step: StepResult | None = None
+        self.posture = np.zeros(0)  # the arm's joints to display (radians), see parts()
 
     def _meta(self) -> dict[str, Any]:
         return {"scene": self.scene, "seed": self.seed,
@@ -120,9 +123,18 @@ class RobotEpisode:
         obstacles = obstacle_tree(pts, self.robot.config.table_height)
         plans = tuple(self._plan(i, None, obstacles=obstacles) for i in range(t.n_parts))
         self.timings["plan"] = time.perf_counter() - t0
+        names = tuple(getattr(self.robot, "joint_names", ()) or ())
+        joints = np.asarray(self.posture, float).reshape(-1)
+        if len(names) != len(joints):
+            names, joints = (), np.zeros(0)
+        base = getattr(self.robot, "base_pose", None)
+        cfg = self.robot.config
         return PartsView(t.centres.copy(), t.normals.copy(), t.last_seen == t.n_steps, plans,
                          tuple(clouds), np.asarray(getattr(self, "cameras", np.zeros((0, 4, 4))),
-                                                   float).reshape(-1, 4, 4))
+                                                   float).reshape(-1, 4, 4),
+                         names, joints,
+                         np.asarray(base() if callable(base) else np.eye(4), float).reshape(4, 4),
+                         np.array([*cfg.table_x, *cfg.table_y, cfg.table_height], float))
 
     def plan(self, part: int, direction: np.ndarray | list[float] | None = None) -> PlannedPush:
         """The push of `part` near its centre: into its visible surface (against the estimated
@@ -166,7 +178,10 @@ class RobotEpisode:
         t0 = time.perf_counter()
         self.robot.push(start, d, float(plan.distance))
         self.timings["push"] = time.perf_counter() - t0
-        return self._after(part, plan, pushed=True, centre=centre)
+        at_push = self._posture()
+        out = self._after(part, plan, pushed=True, centre=centre)
+        self.posture = at_push  # the view shows where the arm pushed, not where it looked
+        return out
 
     def rescan(self) -> PushOutcome:
         """The scene was changed by hand: in simulation the scene's next scripted operator
@@ -202,6 +217,7 @@ class RobotEpisode:
             self.recorder.resume(state["recording"])
         # The latest perception (part clouds for display) is not saved: look again.
         self.tracker.look(views_of(self.robot.observe()))
+        self.posture = self._posture()
 
     def stop(self) -> None:
         self.robot.stop()
@@ -222,7 +238,19 @@ class RobotEpisode:
         self.timings["render"] = time.perf_counter() - t0
         # where the eye-in-hand camera looked from, for the 3-D view's frustums
         self.cameras = [np.asarray(f.T_robot_camera, float).tolist() for f in obs.frames]
+        self.posture = self._posture()
         return obs
+
+    def _posture(self) -> np.ndarray:
+        """The arm's joints for display (radians): the simulator's posture at the end of its
+        latest motion, else the robot's proprioception; empty if neither is known. A few
+        joint reads, no rendering."""
+        shown = getattr(self.robot, "display_joints", None)
+        try:
+            q = shown() if callable(shown) else self.robot.state().joint_positions
+        except (AttributeError, NotImplementedError, RuntimeError):
+            return np.zeros(0)
+        return np.asarray(q, float).reshape(-1)
 
     def _check_part(self, part: Any) -> None:
         n = self.tracker.n_parts
@@ -349,7 +377,8 @@ class SimEpisode(RobotEpisode):
     """A seeded pybullet scene (`robots.sim.PybulletRobot`) cut into tracked parts.
 
     Args:
-        scene: a scene name of `robots.scene.SCENES` (default "cluster4").
+        scene: a scene name of `robots.scene.SCENES` (default "cluster4") or the path of a
+            scene file (`robots.scene_file`, nudge.scene/1).
         seed: root seed, split into the scene's and the tracker's streams.
         radius, tracker, recording_dir: as `RobotEpisode`.
         robot_config: robot settings (default: `RobotConfig` with a 320 x 240 camera).
@@ -364,6 +393,10 @@ class SimEpisode(RobotEpisode):
         name = check_segmentation_scene(scene)
         cfg = robot_config or RobotConfig().with_camera(**DEFAULT_CAMERA)
         scene_seq = np.random.SeedSequence(int(seed)).spawn(2)[0]
-        robot = PybulletRobot(cfg, name, seed=int(scene_seq.generate_state(1)[0]))
+        spec: SceneSpec | str = name
+        if is_scene_file(name):
+            # a scene file places its objects itself (a cluster from its own seed)
+            spec = load_scene_file(name, cfg)
+        robot = PybulletRobot(cfg, spec, seed=int(scene_seq.generate_state(1)[0]))
         super().__init__(robot, name, seed, radius=radius, tracker=tracker,
                          recording_dir=recording_dir)

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from core.recognition.knn import KnnRecogniser
 from robots.episodes.types import (
     FirstLook,
     Particles,
@@ -292,8 +293,12 @@ class SyntheticRecognitionEpisode:
         self.true_object = int(world_rng.integers(n_objects))
         self.log_p = np.full(n_objects, -np.log(n_objects))
         self.seen: list[int] = []
+        self.observations: list[np.ndarray] = []  # every feature seen, for the kNN guess
         self.view = 0
         self._stopped = False
+        # the vision-only baseline: each feature matched against every (object, view) feature
+        self._knn = KnnRecogniser(self.features.reshape(-1, 2),
+                                  np.repeat(np.arange(n_objects), len(self.views)), n_objects)
 
     # ------------------------------------------------------------------ protocol
 
@@ -308,12 +313,17 @@ class SyntheticRecognitionEpisode:
         p = np.exp(self.log_p - self.log_p.max())
         p /= p.sum()
         h = float(-(p[p > 0] * np.log(p[p > 0])).sum())
-        return RecognitionBelief(tuple(self.objects), self.views[self.view].copy(), p, h)
+        knn = None
+        if self.observations:
+            q = self._knn.sequence_probabilities(np.asarray(self.observations), 3)[-1]
+            knn = (self.objects[int(np.argmax(q))], float(q.max()))
+        return RecognitionBelief(tuple(self.objects), self.views[self.view].copy(), p, h, knn)
 
     def reset(self) -> RecognitionBelief:
         """The object is in the hand at the first viewpoint; one look."""
         self.log_p = np.full(len(self.objects), -np.log(len(self.objects)))
         self.seen = []
+        self.observations = []
         self._look(0)
         return self._belief()
 
@@ -324,6 +334,7 @@ class SyntheticRecognitionEpisode:
         self.log_p = self.log_p + ll
         self.log_p -= self.log_p.max()
         self.seen.append(v)
+        self.observations.append(o)
 
     def candidates(self) -> list[ViewCandidate]:
         """Viewpoints ranked by expected entropy reduction (nats), best first."""
@@ -369,13 +380,15 @@ class SyntheticRecognitionEpisode:
 
     def save_scene(self) -> dict[str, Any]:
         return {"log_p": self.log_p.tolist(), "seen": list(self.seen), "view": self.view,
-                "rng": self._rng.bit_generator.state}
+                "rng": self._rng.bit_generator.state,
+                "observations": [np.asarray(o, float).tolist() for o in self.observations]}
 
     def restore_scene(self, state: dict[str, Any]) -> None:
         self.log_p = np.asarray(state["log_p"], float)
         self.seen = [int(v) for v in state["seen"]]
         self.view = int(state["view"])
         self._rng.bit_generator.state = state["rng"]
+        self.observations = [np.asarray(o, float) for o in state.get("observations") or []]
 
     def stop(self) -> None:
         self._stopped = True

@@ -7,6 +7,7 @@ from fastapi import APIRouter
 from server.deps import Operator, SessionDep
 from server.schemas import Override, ProposalDecision, ProposalOut, StepResult
 from server.sessions import RecognitionSession, Refused, SegmentationSession
+from server.sessions.audit import audited
 
 router = APIRouter(prefix="/api/sessions/{session_id}", tags=["actions"])
 
@@ -25,14 +26,15 @@ async def get_proposal(session: SessionDep) -> dict:
 @router.post("/proposal/approve", response_model=StepResult, dependencies=[Operator])
 async def approve(body: ProposalDecision, session: SessionDep) -> dict:
     """Execute exactly that proposal; answers once the step is stored. Used or stale: 409."""
-    step = await session.approve(body.proposal_id)
+    step = await audited(session, "approve", session.approve(body.proposal_id),
+                         proposal_id=body.proposal_id)
     return {"session": session.state(), "step": step}
 
 
 @router.post("/proposal/reject", response_model=ProposalOut | None, dependencies=[Operator])
 async def reject(body: ProposalDecision, session: SessionDep) -> dict | None:
     """Discard it; the next-best candidate becomes the proposal (null when none is left)."""
-    await session.reject(body.proposal_id)
+    await audited(session, "reject", session.reject(body.proposal_id), proposal_id=body.proposal_id)
     return session.proposal_json()
 
 
@@ -45,13 +47,15 @@ async def override(body: Override, session: SessionDep) -> dict:
         if body.part is None:
             raise Refused(422, "give `part`: the id of the part to push")
         direction = None if body.direction is None else list(body.direction)
-        step = await session.override(body.part, direction)
+        step = await audited(session, "override", session.override(body.part, direction),
+                             detail={"part": body.part, "direction": direction})
     elif isinstance(session, RecognitionSession):
         if body.part is not None or body.direction is not None:
             raise Refused(422, "recognition overrides take `viewpoint` [elevation, azimuth], not `part`")
         if body.viewpoint is None:
             raise Refused(422, "give `viewpoint`: [elevation (polar, 0..180), azimuth] in degrees")
-        step = await session.override(list(body.viewpoint))
+        step = await audited(session, "override", session.override(list(body.viewpoint)),
+                             detail={"viewpoint": list(body.viewpoint)})
     else:
         raise Refused(409, f"{session.kind} sessions cannot be overridden")
     return {"session": session.state(), "step": step}
@@ -60,7 +64,7 @@ async def override(body: Override, session: SessionDep) -> dict:
 @router.post("/step", response_model=StepResult, dependencies=[Operator])
 async def step(session: SessionDep) -> dict:
     """One cycle with the policy's own choice (auto or paused mode; 409 in manual)."""
-    rec = await session.step_policy()
+    rec = await audited(session, "step", session.step_policy())
     return {"session": session.state(), "step": rec}
 
 
@@ -69,5 +73,5 @@ async def rescan(session: SessionDep) -> dict:
     """The scene was changed by hand: observe again, log no push (Sec. IV-C)."""
     if not isinstance(session, SegmentationSession):
         raise Refused(409, f"{session.kind} sessions cannot rescan")
-    rec = await session.rescan()
+    rec = await audited(session, "rescan", session.rescan())
     return {"session": session.state(), "step": rec}

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import secrets
 from pathlib import Path
 from typing import Any
 
@@ -12,9 +11,9 @@ from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse
 
 from core.provenance import code_version
-from server.deps import ManagerDep
+from server.deps import ManagerDep, operator_of
 from server.schemas import ConfigOut, HealthOut, SessionOut, ViewFocus
-from server.sessions import Refused
+from server.sessions import Refused, SegmentationSession
 
 router = APIRouter(tags=["live"])
 WEB_DIR = Path(__file__).resolve().parent.parent.parent / "web"
@@ -62,7 +61,15 @@ async def focus_viewer(body: ViewFocus, request: Request, manager: ManagerDep) -
         raise Refused(409, "the 3-D view is off on this server")
     if body.colouring is not None:
         viewer.set_colouring(body.colouring)
-    viewer.focus(s)
+    if body.at is None:
+        viewer.focus(s)
+    elif isinstance(s, SegmentationSession):
+        k = s.check_step(body.at)
+        if s.log is None:
+            raise Refused(409, "nothing observed yet: there is no step to show")
+        viewer.focus(s, at=k, view=await s.view_at(k), belief=await s.belief_at(k))
+    else:
+        viewer.focus(s, at=s.check_step(body.at))
     return s.state()
 
 
@@ -70,7 +77,7 @@ def snapshot(session: Any) -> list[dict[str, Any]]:
     return [
         {"type": "session", "session": session.state()},
         {"type": "steps", "steps": session.steps[-500:]},
-        {"type": "labels", "labels": {str(k): v for k, v in session.labels.items()}, "object": session.object_label},
+        {"type": "labels", **session.ground_truth_json()},
         {"type": "belief", **session.belief_json()},
         {"type": "proposal", "proposal": session.proposal_json()},
     ]
@@ -89,8 +96,7 @@ async def events(websocket: WebSocket, session_id: str, token: str | None = None
         return
     operator = False
     if token:
-        expected = websocket.app.state.settings.operator_token
-        if not secrets.compare_digest(token.encode(), expected.encode()):
+        if operator_of(websocket.app, token) is None:
             await websocket.close(code=4403, reason="wrong operator token")
             return
         operator = True

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
-from server.deps import ManagerDep, Operator, SessionDep
+from server.deps import Anyone, ManagerDep, Operator, SessionDep
 from server.schemas import ModeChange, PartsOut, SessionCreate, SessionOut
 from server.sessions import SegmentationSession
+from server.sessions.audit import audited, record
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
@@ -16,6 +17,7 @@ async def create_session(body: SessionCreate, manager: ManagerDep) -> dict:
     """A new session: its scene is checked (422 for an unknown one), then the robot starts in
     the background (`status` "starting" until its first look); 429 past the live limit."""
     s = await manager.create(body.kind, body.scene, body.seed, body.mode)
+    await record(s, "create", detail={"kind": body.kind, "scene": s.scene, "seed": s.seed})
     return s.state()
 
 
@@ -40,27 +42,28 @@ async def start(session: SessionDep) -> dict:
     """Start the robot for this session (again, e.g. after a failed start or a restart of the
     server) and answer once it has looked: the parts and planned pushes, or the planner's
     viewpoints, are then current."""
-    await session.start_robot()
+    await audited(session, "start", session.start_robot())
     return session.state()
 
 
 @router.put("/{session_id}/mode", response_model=SessionOut, dependencies=[Operator])
 async def set_mode(body: ModeChange, session: SessionDep) -> dict:
     """manual (each proposal waits), auto (acts while an operator page is connected), paused."""
-    await session.set_mode(body.mode)
+    await audited(session, "mode", session.set_mode(body.mode), detail={"mode": body.mode})
     return session.state()
 
 
 @router.post("/{session_id}/stop", response_model=SessionOut)
-async def stop(session: SessionDep) -> dict:
-    """Latch the stop (anyone may): the push under way halts; nothing moves until reset."""
-    await session.stop()
+async def stop(session: SessionDep, who: Anyone) -> dict:
+    """Latch the stop (anyone may; the trail names the operator when a token is given): the
+    push under way halts; nothing moves until reset."""
+    await audited(session, "stop", session.stop(f"stopped by {who}"))
     return session.state()
 
 
 @router.post("/{session_id}/stop/reset", response_model=SessionOut, dependencies=[Operator])
 async def reset_stop(session: SessionDep) -> dict:
-    await session.reset_stop()
+    await audited(session, "reset-stop", session.reset_stop())
     return session.state()
 
 

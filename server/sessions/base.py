@@ -37,6 +37,7 @@ import numpy as np
 from core.provenance import code_version
 from server.db import SessionRow
 from server.robot_process import RobotError, RobotRefused
+from server.sessions import audit
 from server.sessions.errors import Refused
 from server.settings import Settings
 
@@ -64,6 +65,9 @@ class Proposal:
     index: int
     status: str = "open"
     reason: str | None = None
+    #: segmentation: the stopping rule's verdict for this state ({done, part, gain, se,
+    #: bound, threshold}), or None
+    done: dict[str, Any] | None = None
 
     @property
     def target(self) -> dict[str, Any]:
@@ -80,6 +84,7 @@ class Proposal:
             "status": self.status,
             "reason": self.reason,
             "failed": failed,
+            "done": self.done,
         }
 
 
@@ -110,7 +115,13 @@ class Session:
         self._load_scene_state(row.scene_state)
         self.labels: dict[int, Any] = {int(k): v for k, v in row.labels.items()}
         self.object_label: str | None = row.object
+        #: (acts that can be undone, acts that can be redone) of the label history
+        self.label_history: tuple[int, int] = manager.store.label_counts(row.id)
         self.steps: list[dict[str, Any]] = list(row.steps)
+        #: {"session", "at"} when this session is a branch of another (POST .../branch)
+        self.branched_from: dict[str, Any] | None = (
+            ((row.log_json or {}).get("provenance") or {}).get("branched_from")
+            if isinstance(row.log_json, dict) else None)
         self.version = len(self.steps)
         self.proposal: Proposal | None = None
         self.known_proposals: dict[str, Proposal] = {}
@@ -120,6 +131,8 @@ class Session:
         self.error: str | None = None
         self.pages = 0
         self.act_lock = asyncio.Lock()
+        #: labelling acts one at a time: each reads the labels, then stores its result
+        self.label_lock = asyncio.Lock()
         self.wake = asyncio.Event()
         self.thought = asyncio.Event()  # set when the proposal is current
         self.subscribers: set[asyncio.Queue[dict[str, Any]]] = set()
@@ -159,7 +172,7 @@ class Session:
         return self.looked and self.stored_view is not None
 
     def episode_kwargs(self) -> dict[str, Any]:
-        return {"scene": self.scene, "seed": self.seed}
+        return {"scene": self.manager.scene_ref(self.kind, self.scene), "seed": self.seed}
 
     def first_look(self, first: Any) -> None:
         """The robot's first look at the scene (the episode's reset result)."""
@@ -233,6 +246,7 @@ class Session:
             "labelled": self.labelled(),
             "operator_pages": self.pages,
             "created": self.created,
+            "branched_from": self.branched_from,
             **self.extra_state(),
         }
 
@@ -297,6 +311,7 @@ class Session:
             self.thought.set()
 
     async def _run(self) -> None:
+        audit.ACTOR.set("auto")  # this task's own context: the loop's acts are the policy's
         while not self.closed:
             await self.wake.wait()
             self.wake.clear()
@@ -307,13 +322,25 @@ class Session:
                     await self.think()
                 if (
                     self.mode == "auto"
+                    and self.proposal is not None
+                    and (self.proposal.done or {}).get("done")
+                ):
+                    # the stopping rule: no push is expected to pay; the operator decides
+                    self.mode = "paused"
+                    await asyncio.to_thread(self.manager.store.update_session, self.id, mode="paused")
+                    await audit.record(self, "mode", detail={"mode": "paused", "reason": "done",
+                                                             **self.proposal.done})
+                    self.publish_state()
+                elif (
+                    self.mode == "auto"
                     and self.pages > 0
                     and not self.stopped
                     and self.source == "robot"
                     and self.proposal is not None
                     and self.proposal.status == "open"
                 ):
-                    await self.step_policy()
+                    await audit.audited(self, "step", self.step_policy(),
+                                        proposal_id=self.proposal.id)
                     self.wake.set()
             except (Refused, RobotError) as exc:
                 self.error = str(exc)
@@ -330,10 +357,12 @@ class Session:
                 self._thinking_failed()
                 self.publish_state()
 
-    async def _offer(self, ranked: list[dict[str, Any]], version: int) -> None:
-        """Make the best of `ranked` the proposal for state `version` (none if empty)."""
+    async def _offer(self, ranked: list[dict[str, Any]], version: int,
+                     done: dict[str, Any] | None = None) -> None:
+        """Make the best of `ranked` the proposal for state `version` (none if empty), with
+        the stopping rule's verdict `done`."""
         if ranked:
-            self.proposal = Proposal(secrets.token_hex(8), version, self.n_steps, ranked, 0)
+            self.proposal = Proposal(secrets.token_hex(8), version, self.n_steps, ranked, 0, done=done)
             self.known_proposals[self.proposal.id] = self.proposal
             await asyncio.to_thread(
                 self.manager.store.add_proposal, self.id, self.proposal.id, self.n_steps,
@@ -485,7 +514,8 @@ class Session:
         if self.proposal is prop and prop.version == self.version:
             nxt = prop.index + 1 if advance else prop.index
             if nxt < len(prop.ranked):
-                new = Proposal(secrets.token_hex(8), prop.version, prop.made_at_step, prop.ranked, nxt)
+                new = Proposal(secrets.token_hex(8), prop.version, prop.made_at_step, prop.ranked, nxt,
+                               done=prop.done)
                 self.known_proposals[new.id] = new
                 self.proposal = new
                 await asyncio.to_thread(
@@ -566,7 +596,8 @@ class Session:
             prop.status = "rejected"
             await asyncio.to_thread(self.manager.store.add_decision, self.id, proposal_id, "reject")
             if prop.index + 1 < len(prop.ranked):
-                nxt = Proposal(secrets.token_hex(8), prop.version, prop.made_at_step, prop.ranked, prop.index + 1)
+                nxt = Proposal(secrets.token_hex(8), prop.version, prop.made_at_step, prop.ranked,
+                               prop.index + 1, done=prop.done)
                 self.known_proposals[nxt.id] = nxt
                 self.proposal = nxt
                 await asyncio.to_thread(
@@ -634,6 +665,78 @@ class Session:
         await asyncio.to_thread(self.manager.store.update_session, self.id, mode=mode)
         self.wake.set()
         self.publish_state()
+
+    # ------------------------------------------------------------- replay
+
+    @staticmethod
+    def is_action(record: dict[str, Any]) -> bool:
+        """A step record of an action (a push or a rotation), not a rescan."""
+        return record.get("action") is not None or record.get("viewpoint") is not None
+
+    def check_step(self, k: int | None) -> int:
+        """K, the number of actions done (default: now); 422 outside 0..n_steps."""
+        if k is None:
+            return self.n_steps
+        if not 0 <= k <= self.n_steps:
+            raise Refused(422, f"step {k} is outside 0..{self.n_steps}")
+        return k
+
+    def record_index_at(self, k: int) -> int:
+        """The index of the last step record of the state after k actions (the k-th action or
+        a rescan after it); -1 for the state before any record."""
+        done, idx = 0, -1
+        for i, rec in enumerate(self.steps):
+            done += self.is_action(rec)
+            if done == k:
+                idx = i
+            elif done > k:
+                break
+        return idx
+
+    def action_from(self, k: int) -> dict[str, Any] | None:
+        """The record of the action taken from the state after k actions (None: not yet)."""
+        for rec in self.steps[self.record_index_at(k) + 1:]:
+            if self.is_action(rec):
+                return rec
+        return None
+
+    async def proposal_at(self, k: int) -> dict[str, Any] | None:
+        """The first proposal made for the state after k actions: its target, id, status and
+        the ranked candidates (best five), or None."""
+        made = await asyncio.to_thread(self.manager.store.proposals_at, self.id, k)
+        if not made:
+            return None
+        first = made[0]
+        target = first.get("target") or {}
+        return {**target, "proposal_id": first["proposal_id"], "status": first["status"],
+                "ranked": (first.get("ranked") or [target])[:5]}
+
+    # ------------------------------------------------------------- labels
+
+    def ground_truth_json(self) -> dict[str, Any]:
+        """{labels, object, undo, redo}: the ground truth and how many labelling acts can be
+        undone and redone."""
+        raise NotImplementedError
+
+    def _restore_labels(self, state: dict[str, Any]) -> None:
+        """Take the labels of a label-history state ({"labels", "object"})."""
+        raise NotImplementedError
+
+    async def _labels_changed(self) -> None:
+        self.label_history = await asyncio.to_thread(self.manager.store.label_counts, self.id)
+        self.publish({"type": "labels", **self.ground_truth_json(), "operator": audit.ACTOR.get()})
+        self.publish_state()
+
+    async def undo_labels(self, redo: bool = False) -> None:
+        """Undo the newest labelling act (or redo the one undone last); 409 when none. The
+        history is in the store: a reload or a restart keeps it."""
+        async with self.label_lock:
+            state = await asyncio.to_thread(self.manager.store.undo_labels, self.id, redo=redo,
+                                            operator=audit.ACTOR.get())
+            if state is None:
+                raise Refused(409, f"nothing to {'redo' if redo else 'undo'}")
+            self._restore_labels(state)
+            await self._labels_changed()
 
     async def _ground_truth_from_robot(self) -> Any:
         if self.source != "robot":

@@ -5,11 +5,15 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
+import json
 import logging
 import os
+import re
 import secrets
+import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -66,6 +70,8 @@ class SessionManager:
         self._pool: Any = None
         #: the newest learned visual prior; sessions made from now on use it
         self.visual_prior: dict[str, Any] | None = store.latest_visual_prior()
+        #: scene files uploaded over REST (name -> nudge.scene/1 document)
+        self.uploaded_scenes: dict[str, dict[str, Any]] = store.scenes()
 
     async def compute(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Run blocking inference off the event loop, one job at a time (two cores shared).
@@ -154,6 +160,62 @@ class SessionManager:
         self.visual_prior = record
         return record
 
+    # ------------------------------------------------------------------ scenes
+
+    def scenes_dir(self) -> Path:
+        """Where uploaded scene files are kept for the robot process to read."""
+        db = self.settings.db_path()
+        base = db.parent if str(db) != ":memory:" else Path(tempfile.gettempdir()) / "nudge"
+        return base / "scenes"
+
+    def scene_ref(self, kind: str, scene: str | None) -> str | None:
+        """What the episode is given for a session's scene: an uploaded scene's name becomes
+        the path of its file (written again from the store if it is gone); built-in names and
+        `--scene FILE` paths are given as they are."""
+        if kind != "segmentation" or scene is None:
+            return scene
+        record = self.uploaded_scenes.get(scene)
+        if record is None:
+            return scene
+        path = self.scenes_dir() / f"{scene}.json"
+        if not path.is_file():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(record))
+        return str(path)
+
+    async def add_scene(self, record: dict[str, Any]) -> dict[str, Any]:
+        """POST /api/scenes: check an uploaded scene file in full (422 naming the field at
+        fault; 409 for a name taken), keep it, and answer its listing entry."""
+        from robots.scene import SCENES
+        from robots.scene_file import SceneFileError, parse_scene
+
+        name = record.get("name") if isinstance(record, dict) else None
+        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", name) or name.endswith(".json"):
+            raise Refused(422, "name must be 1..64 letters, digits, '.', '_' or '-' (not ending in .json)")
+        if name in SCENES or name in self.uploaded_scenes:
+            raise Refused(409, f"a scene named {name!r} exists")
+        try:
+            spec = await asyncio.to_thread(parse_scene, record, None)
+        except SceneFileError as exc:
+            raise Refused(422, str(exc)) from None
+        try:
+            await asyncio.to_thread(self.store.add_scene, name, record)
+        except ValueError as exc:
+            raise Refused(409, str(exc)) from None
+        self.uploaded_scenes[name] = record
+        return {"name": name, "source": "uploaded", "objects": len(spec.objects)}
+
+    def list_scenes(self) -> list[dict[str, Any]]:
+        from robots.scene import SCENES
+
+        out: list[dict[str, Any]] = [{"name": n, "source": "built-in", "objects": None} for n in SCENES]
+        if self.settings.scene and self.settings.scene not in SCENES:
+            out.append({"name": self.settings.scene, "source": "file", "objects": None})
+        for n, rec in self.uploaded_scenes.items():
+            k = len(rec.get("objects") or []) + len((rec.get("cluster") or {}).get("objects") or [])
+            out.append({"name": n, "source": "uploaded", "objects": k})
+        return out
+
     def get(self, session_id: str) -> Session:
         s = self.sessions.get(session_id)
         if s is None:
@@ -196,7 +258,7 @@ class SessionManager:
         # --scene names a segmentation scene; a recognition scene is an object set
         scene = scene or (self.settings.scene if kind == "segmentation" else None)
         try:
-            await asyncio.to_thread(check_scene, factory, scene)
+            await asyncio.to_thread(check_scene, factory, self.scene_ref(kind, scene))
         except ValueError as exc:
             raise Refused(422, str(exc)) from None
         row = SessionRow(
@@ -232,8 +294,44 @@ class SessionManager:
         s.request_start()
         return s
 
+    async def import_record(self, obj: dict[str, Any], seed: int | None) -> Session:
+        """A recognition session from a recognition record (`nudge.recognition-record/1`, as
+        `GET .../log` exports it), with no robot: inspect, label, score. Refused (422) with
+        the field at fault when the record is malformed."""
+        from server.sessions.recognition import check_record
+
+        try:
+            objects, iterations, truth = check_record(obj)
+        except ValueError as exc:
+            raise Refused(422, f"not a valid recognition record: {exc}") from None
+        prov = obj.get("provenance") if isinstance(obj.get("provenance"), dict) else {}
+        if seed is None:
+            seed = prov.get("seed") if isinstance(prov.get("seed"), int) and 0 <= prov["seed"] < 2**32 else self.settings.seed
+        record = {"format": obj["format"], "objects": objects, "initial": iterations[0],
+                  "provenance": {**prov, "imported": time.time()}}
+        now = time.time()
+        steps = [{"t": t, "source": "import", "action": None, "viewpoint": it["viewpoint"],
+                  "direction": None, "observed": [], "new_parts": [], "proposal_id": None,
+                  "at": now, "probabilities": it["probabilities"], "entropy": it["entropy"],
+                  "knn": it.get("knn")}
+                 for t, it in enumerate(iterations[1:])]
+        sid = secrets.token_hex(6)
+        await asyncio.to_thread(
+            self.store.create_session, id=sid, kind="recognition", scene=None, seed=int(seed),
+            mode="manual", source="import", log_json=record, steps=steps, obj=truth,
+        )
+        row = SessionRow(id=sid, kind="recognition", scene=None, seed=int(seed), mode="manual",
+                         stopped=False, stop_reason=None, source="import", created=now,
+                         log_json=record, scene_state=None, labels={}, object=truth, steps=steps)
+        s = make_session(self, row)
+        self.sessions[sid] = s
+        s.start()
+        return s
+
     async def import_log(self, obj: Any, seed: int | None) -> Session:
         self._check_room()
+        if isinstance(obj, dict) and obj.get("format") == "nudge.recognition-record/1":
+            return await self.import_record(obj, seed)
         if isinstance(obj, dict):
             n = obj.get("n_parts")
             steps = obj.get("steps")
@@ -302,6 +400,54 @@ class SessionManager:
         s = make_session(self, row)
         self.sessions[sid] = s
         s.start()
+        return s
+
+    async def branch(self, src: Session, k: int) -> Session:
+        """A new session that starts as `src` was after k actions (POST .../branch): its first
+        k steps, log and labels are the original's, its robot restores the scene stored at
+        step k (a branch at 0 builds the scene anew from its name and seed), then it acts on
+        its own, in manual mode. A branch of an imported session is an imported session."""
+        self._check_room()
+        k = src.check_step(k)
+        idx = src.record_index_at(k)
+        steps = [dict(r) for r in src.steps[: idx + 1]]
+        states = [await asyncio.to_thread(self.store.step_scene_state, src.id, i)
+                  for i in range(len(steps))]
+        scene_state = states[-1] if states else None
+        if src.source == "robot" and k > 0 and scene_state is None:
+            raise Refused(409, f"no scene is stored with step {k} of this session: "
+                               "it cannot be restored")
+        log_json: Any = None
+        labels: dict[str, Any] = {}
+        if isinstance(src, SegmentationSession):
+            if src.log is not None and (k > 0 or idx >= 0 or src.source != "robot"):
+                log_ = src.log.at(k)
+                prov = dict(log_.provenance or {})
+                prov["branched_from"] = {"session": src.id, "at": k}
+                log_json = log_.with_ground_truth(None).to_json() | {"provenance": prov}
+                labels = {str(i): v for i, v in src.labels.items() if i < log_.n_parts}
+        elif isinstance(src, RecognitionSession) and src.record is not None and (k > 0 or idx >= 0):
+            log_json = dict(src.record)
+            log_json["provenance"] = {**(log_json.get("provenance") or {}),
+                                      "branched_from": {"session": src.id, "at": k}}
+        row = SessionRow(
+            id=secrets.token_hex(6), kind=src.kind, scene=src.scene, seed=src.seed, mode="manual",
+            stopped=False, stop_reason=None, source=src.source, created=time.time(),
+            log_json=log_json, scene_state=scene_state, labels=labels,
+            object=src.object_label if isinstance(src, RecognitionSession) else None,
+            steps=steps, visual=getattr(src, "visual_info", None),
+        )
+        await asyncio.to_thread(
+            self.store.create_session, id=row.id, kind=row.kind, scene=row.scene, seed=row.seed,
+            mode=row.mode, source=row.source, log_json=log_json, labels=labels, steps=steps,
+            visual=row.visual, scene_state=scene_state, step_states=states, obj=row.object,
+        )
+        s = make_session(self, row)
+        s.branched_from = {"session": src.id, "at": k}  # a branch at 0 has no log to say so yet
+        self.sessions[s.id] = s
+        s.start()
+        if s.source == "robot":
+            s.request_start()
         return s
 
     async def delete(self, session_id: str) -> None:

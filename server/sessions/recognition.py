@@ -21,8 +21,9 @@ from core.provenance import code_version
 from core.recognition.view_sphere import to_unit
 from robots.episodes.types import Particles, RecognitionBelief, ViewCandidate
 from server.db import SessionRow
+from server.sessions import audit
 from server.sessions.base import Proposal, Session, finite_or_none
-from server.sessions.errors import Refused
+from server.sessions.errors import Refused, RobotError, RobotRefused
 
 RECOGNITION_FORMAT = "nudge.recognition-record/1"
 
@@ -36,6 +37,54 @@ def check_viewpoint(viewpoint: Any) -> list[float]:
     if not (np.isfinite(el) and np.isfinite(az) and 0.0 <= el <= 180.0):
         raise Refused(422, "viewpoint must be [elevation (polar angle) in 0..180, azimuth] in degrees")
     return [el, az % 360.0]
+
+
+def check_record(obj: Any) -> tuple[list[str], list[dict[str, Any]], str | None]:
+    """(objects, iterations, ground truth) of a recognition record, checked: ValueError
+    naming the field at fault otherwise."""
+    if not isinstance(obj, dict) or obj.get("format") != RECOGNITION_FORMAT:
+        raise ValueError(f"format must be {RECOGNITION_FORMAT!r}")
+    objects = obj.get("objects")
+    if (not isinstance(objects, list) or not objects or len(objects) > 1000
+            or not all(isinstance(o, str) and 0 < len(o) <= 64 for o in objects)
+            or len(set(objects)) != len(objects)):
+        raise ValueError("objects must be a list of distinct names (1..64 characters)")
+    its = obj.get("iterations")
+    if not isinstance(its, list) or not 1 <= len(its) <= 5000:
+        raise ValueError("iterations must be a list of 1..5000 beliefs (the first look first)")
+    out = []
+    for t, it in enumerate(its):
+        if not isinstance(it, dict):
+            raise ValueError(f"iterations[{t}] must be an object")
+        try:
+            vp = check_viewpoint(it.get("viewpoint"))
+        except Refused as exc:
+            raise ValueError(f"iterations[{t}].viewpoint: {exc.message}") from None
+        p = it.get("probabilities")
+        if (not isinstance(p, list) or len(p) != len(objects)
+                or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in p)):
+            raise ValueError(f"iterations[{t}].probabilities must be {len(objects)} numbers")
+        pa = np.asarray(p, float)
+        if not np.all(np.isfinite(pa)) or pa.min() < 0 or abs(pa.sum() - 1.0) > 1e-3:
+            raise ValueError(f"iterations[{t}].probabilities must be >= 0 and sum to 1")
+        h = it.get("entropy")
+        if h is not None and (not isinstance(h, int | float) or isinstance(h, bool)
+                              or not np.isfinite(h) or h < 0):
+            raise ValueError(f"iterations[{t}].entropy must be a finite number >= 0 or null")
+        knn = it.get("knn")
+        if knn is not None:
+            q = knn.get("probability") if isinstance(knn, dict) else None
+            if (knn.get("object") not in objects or not isinstance(q, int | float)
+                    or isinstance(q, bool) or not 0.0 <= q <= 1.0):
+                raise ValueError(f"iterations[{t}].knn must be {{object (one of objects), "
+                                 "probability (0..1)}")
+            knn = {"object": knn["object"], "probability": float(q)}
+        out.append({"viewpoint": vp, "probabilities": pa.tolist(),
+                    "entropy": None if h is None else float(h), "knn": knn})
+    truth = obj.get("ground_truth")
+    if truth is not None and truth not in objects:
+        raise ValueError("ground_truth must be one of objects, or null")
+    return list(objects), out, truth
 
 
 class RecognitionSession(Session):
@@ -90,7 +139,21 @@ class RecognitionSession(Session):
         particles = {"viewpoints": np.asarray(parts.viewpoints, float).tolist(),
                      "objects": np.asarray(parts.objects, np.int64).tolist(),
                      "weights": np.asarray(parts.weights, float).tolist()}
-        return {"candidates": ranked, "particles": particles}
+        return {"candidates": ranked, "particles": particles,
+                "display": await self._fetch_display(proc)}
+
+    async def _fetch_display(self, proc: Any) -> dict[str, Any] | None:
+        """The episode's in-hand scene for the 3-D view (`InHandScene.to_json`), or None
+        when the episode draws none (it has no `display`)."""
+        try:
+            scene = await proc.call("display", timeout=self.settings.act_timeout_s)
+        except RobotRefused:
+            return None
+        except RobotError as exc:
+            if str(exc).startswith("AttributeError"):
+                return None
+            raise
+        return scene.to_json()
 
     def _view_json(self, view: dict[str, Any]) -> dict[str, Any]:
         return view
@@ -102,10 +165,9 @@ class RecognitionSession(Session):
         """The belief after the first look and after every rotation."""
         if self.record is None:
             return []
-        return [self.record["initial"]] + [
-            {k: st.get(k) for k in ("viewpoint", "probabilities", "entropy")}
-            for st in self.steps
-            if st.get("viewpoint") is not None
+        keys = ("viewpoint", "probabilities", "entropy", "knn")
+        return [{k: self.record["initial"].get(k) for k in keys}] + [
+            {k: st.get(k) for k in keys} for st in self.steps if st.get("viewpoint") is not None
         ]
 
     def view_particles(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -117,6 +179,20 @@ class RecognitionSession(Session):
             return None
         vp = np.asarray(info["viewpoints"], float).reshape(-1, 2)
         return to_unit(vp), np.asarray(info["objects"], np.int64), np.asarray(info["weights"], float)
+
+    def view_display(self) -> dict[str, Any] | None:
+        """For the 3-D view: the in-hand scene stored with the latest act
+        (`robots.episodes.types.InHandScene.to_json`: object, hand and camera poses, the
+        expected-entropy raster), the planner's candidates [{viewpoint, gain}], and the belief
+        (objects, probabilities, entropy, viewpoint); None before the first look."""
+        its = self.iterations()
+        if not its:
+            return None
+        view = self.stored_view or {}
+        return {"scene": view.get("display"), "candidates": list(view.get("candidates") or []),
+                "objects": list((self.record or {}).get("objects") or []),
+                "probabilities": its[-1].get("probabilities"), "entropy": its[-1].get("entropy"),
+                "viewpoint": its[-1].get("viewpoint")}
 
     def done_reason(self) -> str | None:
         """Why the session proposes no more rotations (None: it goes on)."""
@@ -145,7 +221,9 @@ class RecognitionSession(Session):
         }
 
     def belief_json(self) -> dict[str, Any]:
-        return {"t": self.n_steps, "iterations": self.iterations()[-1:]}
+        last = self.steps[self.record_index_at(self.n_steps)] if self.n_steps else (self.record or {}).get("initial")
+        return {"t": self.n_steps, "objects": list((self.record or {}).get("objects") or []),
+                "iterations": self.iterations()[-1:], "knn": (last or {}).get("knn")}
 
     # ------------------------------------------------------------- thinking
 
@@ -200,9 +278,11 @@ class RecognitionSession(Session):
                 "observed": [],
                 "new_parts": [],
                 "proposal_id": proposal_id,
+                "operator": audit.ACTOR.get(),
                 "at": time.time(),
                 "probabilities": b["probabilities"],
                 "entropy": b["entropy"],
+                "knn": b.get("knn"),  # the kNN baseline's guess, when the episode makes one
             }
             await asyncio.to_thread(
                 self.manager.store.add_step, self.id, record["t"], record,
@@ -211,6 +291,30 @@ class RecognitionSession(Session):
             self._adopt(state, view, view)
             await self._stored(record, prop)
             return record
+
+    # ------------------------------------------------------------- replay
+
+    async def belief_at_json(self, k: int | None, part: int | None) -> dict[str, Any]:
+        """GET .../belief?at=K: P(object) after k rotations, the kNN baseline's guess then
+        (when the episode gives one) and the proposal made then."""
+        if self.record is None:
+            raise Refused(409, "nothing observed yet: the object has not been looked at")
+        if part is not None:
+            raise Refused(422, "recognition sessions have no parts: leave out `part`")
+        k = self.check_step(k)
+        it = self.iterations()[k]
+        rec = self.steps[self.record_index_at(k)] if k > 0 else self.record["initial"]
+        return {
+            "t": k,
+            "current": k == self.n_steps,
+            "objects": list(self.record["objects"]),
+            "probabilities": [finite_or_none(x) for x in it["probabilities"]],
+            "entropy": None if it["entropy"] is None else finite_or_none(it["entropy"]),
+            "viewpoint": it["viewpoint"],
+            "knn": rec.get("knn"),
+            "proposal": await self.proposal_at(k),
+            "step": self.action_from(k),
+        }
 
     # --------------------------------------------------------- labels, quality
 
@@ -222,10 +326,21 @@ class RecognitionSession(Session):
         known = (self.record or {}).get("objects")
         if known and obj not in known:
             raise Refused(422, f"unknown object {obj!r}; known: {', '.join(known)}")
-        await asyncio.to_thread(self.manager.store.set_labels, self.id, {}, {"object": obj}, obj)
-        self.object_label = obj
-        self.publish({"type": "labels", "labels": {}, "object": obj})
-        self.publish_state()
+        async with self.label_lock:
+            await asyncio.to_thread(
+                self.manager.store.set_labels, self.id, {}, {"object": obj}, obj,
+                before={"labels": {}, "object": self.object_label}, act="label",
+                operator=audit.ACTOR.get(),
+            )
+            self.object_label = obj
+            await self._labels_changed()
+
+    def ground_truth_json(self) -> dict[str, Any]:
+        undo, redo = self.label_history
+        return {"labels": {}, "object": self.object_label, "undo": undo, "redo": redo}
+
+    def _restore_labels(self, state: dict[str, Any]) -> None:
+        self.object_label = state["object"]
 
     async def ground_truth_from_scene(self) -> None:
         gt = await self._ground_truth_from_robot()

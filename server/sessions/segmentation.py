@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -19,8 +20,10 @@ from core.provenance import code_version
 from core.segmentation import belief as beliefs
 from core.segmentation.gibbs import ShapePrior, VisualPrior
 from core.segmentation.interaction_log import UNSEEN, InteractionLog
+from core.segmentation.policy import RankedPush, stop_decision
 from robots.episodes.types import FirstLook, PartsView, PlannedPush, PushOutcome
 from server.db import SessionRow
+from server.sessions import audit
 from server.sessions.base import Proposal, Session, finite_or_none
 from server.sessions.errors import Refused, RobotError, RobotRefused
 
@@ -41,6 +44,8 @@ class SegmentationSession(Session):
             self.view = PartsView.from_geometry_json(self.stored_view)
         self.belief: beliefs.Belief | None = None
         self.quality_cache: dict[int, tuple[np.ndarray, float]] = {}
+        #: beliefs after k actions asked for by the timeline ((k, parts) -> Belief), the last 64
+        self.belief_cache: dict[tuple[int, int], beliefs.Belief] = {}
 
     # ---------------------------------------------------------------- views
 
@@ -210,9 +215,15 @@ class SegmentationSession(Session):
             if plan is None:
                 continue
             pj = plan.to_json()
-            ranked.append({"part": int(part), "gain": float(gain), "plan": pj,
+            ranked.append({"part": int(part), "gain": float(gain),
+                           "gain_se": float(b.gain_se.get(part, 0.0)), "plan": pj,
                            "direction": pj["direction"]})
-        await self._offer(ranked, version)
+        done = None
+        if ranked:
+            decision = stop_decision([RankedPush(r["part"], r["gain"], r["gain_se"]) for r in ranked],
+                                     self.settings.stop_below)
+            done = asdict(decision)
+        await self._offer(ranked, version, done)
         self.publish_state()
         self.publish({"type": "belief", **self.belief_json()})
         self.publish_proposal()
@@ -314,6 +325,7 @@ class SegmentationSession(Session):
             "observed": [None if v == UNSEEN else int(v) for v in row],
             "new_parts": list(range(n_old, new_log.n_parts)),
             "proposal_id": None if prop is None else prop.id,
+            "operator": audit.ACTOR.get(),
             "at": time.time(),
         }
         view_json = view.geometry_json()
@@ -327,38 +339,185 @@ class SegmentationSession(Session):
         await self._stored(record, prop)
         return record
 
+    # ------------------------------------------------------------- replay
+
+    async def belief_at(self, k: int) -> beliefs.Belief:
+        """The belief after k actions: the posterior of the log as it was then
+        (`InteractionLog.at`) with the session's seed stream for step k, so it is the one the
+        session showed then, and the same after a restart. Computed in the compute worker,
+        kept for the last few steps asked."""
+        assert self.log is not None
+        log_k = self.log.at(k)
+        if (self.belief is not None and self.belief.t == k == self.n_steps
+                and len(self.belief.consensus) == log_k.n_parts):
+            return self.belief
+        key = (k, log_k.n_parts)  # a rescan adds parts without a step
+        cached = self.belief_cache.get(key)
+        if cached is not None:
+            return cached
+        b = await self.manager.compute(beliefs.belief, log_k, self.seed, self.settings.samples,
+                                       None, self.visual_prior(log_k))
+        if len(self.belief_cache) >= 64:
+            self.belief_cache.pop(next(iter(self.belief_cache)))
+        self.belief_cache[key] = b
+        return b
+
+    async def view_at(self, k: int) -> PartsView | None:
+        """The parts view stored with the state after k actions (None before any record)."""
+        if k == self.n_steps:
+            return self.view
+        idx = self.record_index_at(k)
+        if idx < 0:
+            return None
+        stored = await asyncio.to_thread(self.manager.store.step_scene_state, self.id, idx)
+        if not isinstance(stored, dict) or not stored.get("view"):
+            return None
+        return PartsView.from_geometry_json(stored["view"])
+
+    async def belief_at_json(self, k: int, part: int | None) -> dict[str, Any]:
+        """GET .../belief?at=K&part=i: the belief, scene and proposal after k actions."""
+        if self.log is None:
+            raise Refused(409, "nothing observed yet: the robot has not looked at the scene")
+        k = self.check_step(k)
+        n_k = int(np.count_nonzero(self.log.born <= k))
+        if part is not None and not 0 <= part < n_k:
+            raise Refused(422, f"part {part} is not a part of this session after {k} steps "
+                               f"(0..{n_k - 1})")
+        b = await self.belief_at(k)
+        view = await self.view_at(k)
+        if view is not None and view.n_parts >= n_k:
+            centres = np.asarray(view.centres, float)[:n_k].tolist()
+        elif self.log.positions is not None:
+            centres = self.log.positions[:n_k].tolist()
+        else:
+            centres = None
+        n = min(n_k, len(b.consensus))
+        return {
+            "t": k,
+            "n_parts": n,
+            "current": k == self.n_steps,
+            "consensus": b.consensus[:n].tolist(),
+            "uncertainty": [finite_or_none(u) for u in b.uncertainty[:n]],
+            "pair": None if part is None else [float(x) for x in b.coassignment[part, :n]],
+            "samples": b.samples[:20, :n].tolist(),
+            "centres": centres,
+            "born": [bool(x) for x in self.log.born[:n] <= k],
+            "proposal": await self.proposal_at(k),
+            "step": self.action_from(k),
+        }
+
+    async def compare(self) -> dict[str, Any]:
+        """Fowlkes-Mallows per step of gibbs (as /quality), pairwise and rigid on this log,
+        against the labels."""
+        from core.segmentation import baselines
+
+        q = await self.quality()
+        out: dict[str, list[float | None]] = {"gibbs": q["fowlkes_mallows"], "pairwise": [], "rigid": []}
+        if self.log is not None:
+            for t in range(self.log.n_steps + 1):
+                prefix, born = self.log.prefix(t), self.log.born_by(t)
+                for name, fn in (("pairwise", baselines.pairwise), ("rigid", baselines.rigid)):
+                    out[name].append(beliefs.fowlkes_mallows_at(fn(prefix), self.labels, born))
+        return {"steps": q["steps"], "methods": out, "labelled": len(self.labels)}
+
+    def parts_ply(self) -> str:
+        """The part cloud as ASCII PLY: x y z (m, robot frame), part, label (-1: unlabelled;
+        string labels numbered in sorted order, named in `comment label` lines). After a
+        restart the clouds (display only, not stored) are gone: then one vertex per part at
+        its centre."""
+        if self.log is None:
+            raise Refused(409, "nothing observed yet: the robot has not looked at the scene")
+        names = sorted({v for v in self.labels.values() if isinstance(v, str)})
+        code = {name: i for i, name in enumerate(names)}
+
+        def label_of(i: int) -> int:
+            v = self.labels.get(i)
+            return -1 if v is None else code[v] if isinstance(v, str) else int(v)
+
+        rows: list[str] = []
+        clouds = list(self.clouds)[: self.n_parts]
+        if clouds and any(len(c) for c in clouds):
+            for i, c in enumerate(clouds):
+                lab = label_of(i)
+                rows += [f"{x:.5f} {y:.5f} {z:.5f} {i} {lab}" for x, y, z in np.asarray(c, float).reshape(-1, 3)]
+            kind = "part clouds"
+        else:
+            centres = self.view.centres if self.view is not None else self.log.positions
+            for i, (x, y, z) in enumerate(np.asarray(centres, float).reshape(-1, 3)[: self.n_parts]):
+                rows.append(f"{x:.5f} {y:.5f} {z:.5f} {i} {label_of(i)}")
+            kind = "part centres (the clouds are not kept across a restart)"
+        head = ["ply", "format ascii 1.0", f"comment nudge session {self.id}: {kind}",
+                *[f"comment label {i} {name}" for name, i in code.items()],
+                f"element vertex {len(rows)}", "property float x", "property float y",
+                "property float z", "property int part", "property int label", "end_header"]
+        return "\n".join(head + rows) + "\n"
+
     # --------------------------------------------------------- labels, quality
 
     async def set_ground_truth(self, labels: dict[str, Any] | None, obj: str | None) -> None:
+        """Merge `labels` ({part id: label or null}) into the labels: one undoable act."""
         if obj is not None:
             raise Refused(422, "segmentation ground truth is `labels`, not `object`")
         if labels is None:
             raise Refused(422, "give `labels`: {part id: label or null}")
+        async with self.label_lock:
+            merged = dict(self.labels)
+            for key, value in labels.items():
+                part = self._label_part(key)
+                if value is None:
+                    merged.pop(part, None)
+                else:
+                    merged[part] = value
+            await self._label_act("label", merged, {"labels": labels})
+
+    def _label_part(self, key: Any) -> int:
         n = self.n_parts
-        merged = dict(self.labels)
-        for key, value in labels.items():
-            part = int(key)
-            if not 0 <= part < n:
-                raise Refused(422, f"part {part} is not a part of this session ({n} parts)")
-            if value is None:
-                merged.pop(part, None)
-            else:
-                merged[part] = value
+        part = int(key)
+        if not 0 <= part < n:
+            raise Refused(422, f"part {part} is not a part of this session ({n} parts)")
+        return part
+
+    async def _label_act(self, act: str, merged: dict[int, Any], change: dict[str, Any]) -> None:
+        """Store `merged` as the labels (one undoable act of the label history) and tell the
+        pages (caller holds the label lock). Refused (422) if it mixes integer and string
+        labels; nothing changes then."""
         if len({type(v) for v in merged.values()}) > 1:
             raise Refused(422, "labels must be all integers or all strings")
+        before = {"labels": {str(k): v for k, v in sorted(self.labels.items())}, "object": None}
         await asyncio.to_thread(
             self.manager.store.set_labels, self.id,
-            {str(k): v for k, v in merged.items()}, {"labels": labels}, None,
+            {str(k): v for k, v in sorted(merged.items())}, change, None,
+            before=before, act=act, operator=audit.ACTOR.get(),
         )
         self.labels = merged
-        self.publish({"type": "labels", "labels": {str(k): v for k, v in self.labels.items()},
-                      "object": None})
-        self.publish_state()
+        await self._labels_changed()
+
+    def ground_truth_json(self) -> dict[str, Any]:
+        undo, redo = self.label_history
+        return {"labels": {str(k): v for k, v in sorted(self.labels.items())},
+                "object": None, "undo": undo, "redo": redo}
 
     async def ground_truth_from_scene(self) -> None:
-        """Take the labels the simulator knows (a robot session's objects)."""
+        """Take the labels the simulator knows (a robot session's objects): one act."""
         gt = await self._ground_truth_from_robot()
-        await self.set_ground_truth({str(i): v for i, v in enumerate(gt[: self.n_parts])}, None)
+        merged = {i: v for i, v in enumerate(gt[: self.n_parts]) if v is not None}
+        async with self.label_lock:
+            await self._label_act("from-scene", merged, {"from": "scene"})
+
+    async def ground_truth_from_consensus(self) -> None:
+        """Label every part by the robot's current consensus (integer labels: the consensus
+        object index), so the operator only corrects its mistakes: one act. 409 before the
+        first belief of the current state."""
+        b = self.belief
+        if b is None or b.t != self.n_steps or len(b.consensus) != self.n_parts:
+            raise Refused(409, "the sampler has no belief for the current step yet; try again "
+                               "once the proposal is shown")
+        merged = {i: int(c) for i, c in enumerate(b.consensus)}
+        async with self.label_lock:
+            await self._label_act("from-consensus", merged, {"from": "consensus", "t": b.t})
+
+    def _restore_labels(self, state: dict[str, Any]) -> None:
+        self.labels = {int(k): v for k, v in state["labels"].items()}
 
     async def quality(self) -> dict[str, Any]:
         """Fowlkes-Mallows per log prefix (index 0: before any action) and mean uncertainty."""

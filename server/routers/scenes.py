@@ -1,0 +1,38 @@
+"""Scenes: the built-in ones, the `--scene FILE` one, and scene files uploaded by operators."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body
+
+from server.deps import ManagerDep, Operator
+from server.schemas import SceneOut
+from server.sessions import Refused
+from server.sessions.audit import ACTOR
+
+router = APIRouter(prefix="/api/scenes", tags=["scenes"])
+
+
+@router.get("", response_model=list[SceneOut])
+async def list_scenes(manager: ManagerDep) -> list[dict]:
+    """Every scene a segmentation session can be made on (`POST /api/sessions {"scene"}`)."""
+    return manager.list_scenes()
+
+
+@router.post("", status_code=201, response_model=SceneOut, dependencies=[Operator])
+async def upload_scene(
+    manager: ManagerDep,
+    scene: Annotated[dict[str, Any], Body(description="a scene file, nudge.scene/1")],
+) -> dict:
+    """Keep a scene file under its `name` for new sessions. It is checked in full now (the
+    objects, the model files in pybullet_data or on the server, overlaps, reach): a bad file
+    is 422 with the field at fault, a name taken 409, and nothing is kept."""
+    try:
+        json.dumps(scene, allow_nan=False)
+    except ValueError:
+        raise Refused(422, "the scene holds NaN or infinity") from None
+    out = await manager.add_scene(scene)
+    out["uploaded_by"] = ACTOR.get()
+    return out
