@@ -2,19 +2,44 @@
 (van Hoof et al. 2014, Sec. IV-C, Fig. 13).
 
 Each trial: five objects, two of them out of reach; ten random pushes; an operator move puts
-the two within reach (not a push: nothing is logged); then five pushes chosen by mutual
-information, and, from the same saved state, five random ones. The rates are fixed to MAP
-values estimated beforehand on separate scenes, as the paper does for fast selection.
+the two within reach (not a push: nothing is logged); then five pushes chosen by each policy
+of `--policies`, every one from the same saved state. The rates are fixed to values
+estimated beforehand on separate scenes, as the paper does for fast selection: posterior
+means (`map_rates` of the posterior, each sample canonicalised), as the dashboard's
+`Posterior.map_rates`; the `mi-map` policy ranks with the mode instead.
 
-Curves (index = pushes done): `mi` and `random` quality (Fowlkes-Mallows), identical for the
-first ten; `mi/on_new` and `random/on_new`: the share of trials whose k-th push of the last
-five went to a newly introduced object. Figures: the share of the last five pushes on the new
-objects per policy, the final qualities, and the seconds per MI selection.
+Policies (`--policies`, default `mi,random`):
+
+- `mi`: the dashboard's ranking (`core.segmentation.policy.rank_pushes`: the Rao-Blackwellised
+  estimate, the expected-observable rule), 200 samples, J = K = 100;
+- `random`: a part uniformly among the candidates;
+- `mi-nested`: the paper's nested estimator (`estimator="nested"`);
+- `mi-all-seen`: every born part counted on to be seen next (no expected-observable rule);
+- `mi-map`: the posterior it ranks on has the rates fixed to their mode, not their mean;
+- `mi-born-before`: the candidates only the parts that existed at the operator move (the
+  parts the tracker makes after later pushes are left out);
+- `mi-precise`: 800 posterior samples and J = K = 400 for the ranking (less noise).
+
+Every policy draws on its own stream (by name), so a policy's trials are the same whichever
+others run beside it; quality is always judged by the same model (the mean rates, 200
+samples).
+
+Curves (index = pushes done): `<policy>` quality (Fowlkes-Mallows), identical for the first
+ten; `<policy>/on_new`: the share of trials whose k-th push of the last five went to a newly
+introduced object; `<policy>-random`: the paired difference from random (mean and its SE
+over trials). Figures: per policy the share of the last five pushes on the new objects, on
+parts of old objects first seen at the operator move or later (`on_old_new_parts`) and on
+the old objects' older parts; the paired difference after the first three selected pushes
+(`pushes_11_13`: pushes 11-13 with the default ten random pushes; each trial's mean of the
+three, then mean and SE over trials), the pushes where it is below zero, the final
+qualities, the trials won and lost at the end, and the seconds per MI selection.
+`selection-partial.json` in `--out` holds the trials done so far, rewritten after each.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -22,11 +47,17 @@ import numpy as np
 from tqdm import tqdm
 
 from benchmarks.report import curve, plot_curves, summary
-from benchmarks.worlds import calibrate_rates, choose, make_world
+from benchmarks.worlds import make_world
 from core.segmentation.api import quality
-from core.segmentation.gibbs import GibbsConfig, sample_posterior
+from core.segmentation.gibbs import GibbsConfig, Posterior, sample_posterior
+from core.segmentation.interaction_log import InteractionLog
+from core.segmentation.movement import Rates
+from core.segmentation.mutual_information import estimate_mutual_information
+from core.segmentation.policy import random_push, rank_pushes
 
-POLICIES = ("mi", "random")
+#: every policy, in the order their streams are spawned (a fixed order: same stream per name)
+ALL_POLICIES = ("mi", "random", "mi-nested", "mi-all-seen", "mi-map", "mi-born-before",
+                "mi-precise")
 N_IN_REACH = 3  # objects 3 and 4 start out of reach
 
 
@@ -36,35 +67,113 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--selected-pushes", type=int, default=5)
     parser.add_argument("--calibration-scenes", type=int, default=5)
     parser.add_argument("--samples", type=int, default=200)
+    parser.add_argument("--policies", default="mi,random",
+                        help=f"comma-separated, from {','.join(ALL_POLICIES)}; must hold random")
     parser.add_argument("--world", choices=["sim", "synthetic"], default="sim")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("bench-out/selection"))
+
+
+def _calibrate(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.SeedSequence,
+               progress) -> tuple[Rates, Rates]:
+    """Rates from earlier data (Sec. IV-C): `n_scenes` cluster4 scenes with random pushes.
+    Returns (posterior means, each sample canonicalised, averaged over scenes; the mode of
+    the rates given the canonicalised counts averaged over samples, averaged over scenes).
+    The same scenes and streams as `benchmarks.worlds.calibrate_rates`."""
+    means, modes = [], []
+    for ss in seed_seq.spawn(n_scenes):
+        world_ss, rng_ss = ss.spawn(2)
+        rng = np.random.default_rng(rng_ss)
+        world = make_world(kind, "cluster4", world_ss, pushes)
+        try:
+            for _ in range(pushes):
+                cand = world.candidates()
+                if len(cand) == 0:
+                    break  # every object pushed out of reach
+                world.push(random_push(cand, rng))
+            post = sample_posterior(world.log(), GibbsConfig(n_samples=400), rng)
+            means.append(post.map_rates().as_array())
+            modes.append(_mode_rates(post))
+        finally:
+            world.close()
+        if progress is not None:
+            progress.update(1)
+    return Rates(*map(float, np.mean(means, axis=0))), Rates(*map(float, np.mean(modes, axis=0)))
+
+
+def _mode_rates(post: Posterior) -> np.ndarray:
+    """(4,) the mode n1 / (n1 + n0) of each rate (Beta(1, 1) prior) given the posterior-mean
+    counts, each sample's counts flipped first where its movement bits are the mirror image
+    (theta_m < theta_nm); kept half a count away from 0 and 1."""
+    c = np.asarray(post.counts, float).copy()
+    mean = (1 + c[:, 0::2]) / (2 + c[:, 0::2] + c[:, 1::2])
+    flip = mean[:, 2] < mean[:, 3]
+    # m <-> 1 - m swaps pushed moved/still, not pushed moved/still, and the two seen rates
+    c[flip] = c[flip][:, [1, 0, 3, 2, 6, 7, 4, 5]]
+    n1, n0 = c[:, 0::2].mean(axis=0), c[:, 1::2].mean(axis=0)
+    n = n1 + n0
+    return np.clip(n1 / np.maximum(n, 1e-12), 0.5 / (n + 1), 1 - 0.5 / (n + 1))
+
+
+def _choose(policy: str, world, log: InteractionLog, post: Posterior | None,
+            rank_post: Posterior | None, n_at_move: int, rng: np.random.Generator
+            ) -> int | None:
+    """The part `policy` pushes next; None when no part can be pushed."""
+    cand = world.candidates()
+    if policy == "mi-born-before":
+        cand = cand[cand < n_at_move]
+    if len(cand) == 0:
+        return None
+    if policy == "random":
+        return random_push(cand, rng)
+    target = rank_post if rank_post is not None else post
+    assert target is not None
+    if policy == "mi-all-seen":
+        # as rank_pushes, but every born part counted on to be seen next
+        gains = estimate_mutual_information(target, cand, rng,
+                                            observable=log.born_by(log.n_steps)).gain
+        return int(cand[np.lexsort((cand, -gains))[0]])
+    kwargs = {}
+    if policy == "mi-nested":
+        kwargs["estimator"] = "nested"
+    if policy == "mi-precise":
+        kwargs.update(n_obs=400, n_seg=400)
+    return rank_pushes(target, log, cand, rng, **kwargs)[0].part
 
 
 def run(args: argparse.Namespace) -> dict:
     if min(args.trials, args.random_pushes, args.selected_pushes, args.calibration_scenes,
            args.samples) < 1:
         raise ValueError("trials, pushes, calibration scenes and samples must be >= 1")
+    policies = tuple(p.strip() for p in args.policies.split(",") if p.strip())
+    unknown = sorted(set(policies) - set(ALL_POLICIES))
+    if unknown or "random" not in policies or len(set(policies)) != len(policies):
+        raise ValueError(f"--policies: distinct names from {', '.join(ALL_POLICIES)}, "
+                         f"random among them (got {args.policies!r})")
     started = time.perf_counter()
     cal_ss, *trial_ss = np.random.SeedSequence(args.seed).spawn(args.trials + 1)
     horizon = args.random_pushes + args.selected_pushes
-    with tqdm(total=args.calibration_scenes, desc="MAP rates", unit="scene") as bar:
-        rates = calibrate_rates(args.world, args.calibration_scenes, 15, cal_ss, bar)
+    with tqdm(total=args.calibration_scenes, desc="rates", unit="scene") as bar:
+        rates, mode_rates = _calibrate(args.world, args.calibration_scenes, 15, cal_ss, bar)
     config = GibbsConfig(n_samples=args.samples, fixed_rates=rates)
-    q = {p: np.zeros((args.trials, horizon + 1)) for p in POLICIES}
-    on_new = {p: np.zeros((args.trials, args.selected_pushes)) for p in POLICIES}
-    select_s = []
+    rank_config = {"mi-map": GibbsConfig(n_samples=args.samples, fixed_rates=mode_rates),
+                   "mi-precise": GibbsConfig(n_samples=4 * args.samples, fixed_rates=rates)}
+    q = {p: np.zeros((args.trials, horizon + 1)) for p in policies}
+    where = {p: np.full((args.trials, args.selected_pushes, 3), np.nan) for p in policies}
+    select_s: dict[str, list[float]] = {p: [] for p in policies if p != "random"}
+    late_parts = []
     no_push = 0
-    bar = tqdm(total=args.trials * (args.random_pushes + 2 * args.selected_pushes),
+    bar = tqdm(total=args.trials * (args.random_pushes + len(policies) * args.selected_pushes),
                desc="pushes", unit="push")
     for trial, ss in enumerate(trial_ss):
-        world_ss, rng_ss = ss.spawn(2)
+        world_ss, rng_ss, policy_ss = ss.spawn(3)
+        streams = dict(zip(ALL_POLICIES, policy_ss.spawn(len(ALL_POLICIES)), strict=True))
         rng = np.random.default_rng(rng_ss)
         world = make_world(args.world, "cluster3_far2", world_ss, horizon)
         try:
             prefix = [quality(world.log(), sample_posterior(world.log(), config, rng).coassignment())]
             for _ in range(args.random_pushes):
-                part, _ = choose("random", world, None, rng)
+                part = random_push(world.candidates(), rng) if len(world.candidates()) else None
                 if part is not None:  # else every object is out of reach: the log stands
                     world.push(part)
                 log = world.log()
@@ -72,59 +181,102 @@ def run(args: argparse.Namespace) -> dict:
                 bar.update(1)
             world.operator_move()
             saved = world.save()
-            for policy in POLICIES:
+            at_move = world.log()
+            t_move = at_move.n_steps
+            for policy in policies:
                 world.restore(saved)
+                prng = np.random.default_rng(streams[policy])
                 q[policy][trial, : len(prefix)] = prefix
-                # the posterior of the current log: judged for quality and, for MI, ranked on
-                post, sample_s = None, 0.0
+                post = None  # the posterior of the current log: judged for quality, ranked on
                 for k in range(args.selected_pushes):
                     log = world.log()
                     t0 = time.perf_counter()
-                    if policy == "mi" and post is None:  # after the operator move: new parts
-                        post = sample_posterior(log, config, rng)
-                        sample_s = time.perf_counter() - t0
-                    t0 = time.perf_counter()
-                    part, _ = choose(policy, world, post, rng)
-                    if policy == "mi":
-                        select_s.append(sample_s + time.perf_counter() - t0)
+                    if policy != "random" and post is None:  # after the operator move
+                        post = sample_posterior(log, config, prng)
+                    rank_post = None
+                    if policy in rank_config:
+                        rank_post = sample_posterior(log, rank_config[policy], prng)
+                    part = _choose(policy, world, log, post, rank_post, at_move.n_parts, prng)
+                    if policy != "random":
+                        select_s[policy].append(time.perf_counter() - t0)
                     if part is None:
                         no_push += 1
-                        on_new[policy][trial, k] = np.nan
                     else:
-                        on_new[policy][trial, k] = log.ground_truth[part] >= N_IN_REACH
+                        gt = log.ground_truth[part]
+                        new_obj = gt is not None and gt >= N_IN_REACH
+                        late = bool(log.born[part] >= t_move)
+                        where[policy][trial, k] = [new_obj, (not new_obj) and late,
+                                                   (not new_obj) and not late]
                         world.push(part)
                     log = world.log()
-                    t0 = time.perf_counter()
-                    post = sample_posterior(log, config, rng)
-                    sample_s = time.perf_counter() - t0
+                    post = sample_posterior(log, config, prng)
                     q[policy][trial, args.random_pushes + 1 + k] = quality(log, post.coassignment())
                     bar.update(1)
+                if policy == "random":
+                    gt = np.array([-1 if g is None else g for g in world.log().ground_truth])
+                    late_parts.append(int(np.sum((world.log().born >= t_move)
+                                                 & (gt >= 0) & (gt < N_IN_REACH))))
         finally:
             world.close()
+        _write_partial(args.out, trial + 1, policies, q, where)
     bar.close()
-    curves = {p: curve(q[p]) for p in POLICIES}
-    curves.update({f"{p}/on_new": curve(on_new[p]) for p in POLICIES})
-    figures = {
-        **{f"{p}/share_on_new": round(float(np.nanmean(on_new[p])), 3) for p in POLICIES},
-        "selections_with_nothing_in_reach": no_push,
-        **{f"{p}/final_quality": curves[p]["mean"][-1] for p in POLICIES},
-        "mi_beats_random_at_end": bool(curves["mi"]["mean"][-1] > curves["random"]["mean"][-1]),
-        "seconds_per_mi_selection": round(float(np.median(select_s)), 3),
-        "map_rates": [round(float(x), 4) for x in rates.as_array()],
-    }
+    return _report(args, policies, q, where, select_s, late_parts, no_push, rates, mode_rates,
+                   config, started)
+
+
+def _write_partial(out: Path, done: int, policies, q, where) -> None:
+    """The trials done so far (a long run can be read before it ends)."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "selection-partial.json").write_text(json.dumps({
+        "trials_done": done,
+        "quality": {p: q[p][:done].tolist() for p in policies},
+        "where": {p: where[p][:done].tolist() for p in policies},
+    }))
+
+
+def _report(args, policies, q, where, select_s, late_parts, no_push, rates, mode_rates,
+            config, started) -> dict:
+    first = args.random_pushes + 1
+    span = slice(first, min(first + 3, args.random_pushes + args.selected_pushes + 1))
+    curves = {p: curve(q[p]) for p in policies}
+    curves.update({f"{p}/on_new": curve(where[p][:, :, 0]) for p in policies})
+    figures: dict = {}
+    for p in policies:
+        figures[f"{p}/share_on_new"] = round(float(np.nanmean(where[p][:, :, 0])), 3)
+        figures[f"{p}/share_on_old_new_parts"] = round(float(np.nanmean(where[p][:, :, 1])), 3)
+        figures[f"{p}/share_on_old_parts"] = round(float(np.nanmean(where[p][:, :, 2])), 3)
+        figures[f"{p}/final_quality"] = curves[p]["mean"][-1]
+        if p == "random":
+            continue
+        diff = q[p] - q["random"]
+        curves[f"{p}-random"] = curve(diff)
+        per_trial = diff[:, span].mean(axis=1)
+        figures[f"{p}-random/pushes_11_13"] = round(float(per_trial.mean()), 4)
+        figures[f"{p}-random/pushes_11_13_se"] = round(
+            float(per_trial.std(ddof=1) / np.sqrt(len(per_trial))) if len(per_trial) > 1 else 0.0, 4)
+        after = np.asarray(curves[f"{p}-random"]["mean"][first:])
+        figures[f"{p}-random/below_zero_at"] = [first + int(i) for i in np.flatnonzero(after < 0)]
+        figures[f"{p}-random/final"] = round(float(diff[:, -1].mean()), 4)
+        figures[f"{p}/better_than_random_trials"] = int(np.sum(diff[:, -1] > 0))
+        figures[f"{p}/worse_than_random_trials"] = int(np.sum(diff[:, -1] < 0))
+        figures[f"{p}/seconds_per_selection"] = round(float(np.median(select_s[p])), 3)
+    figures["selections_with_nothing_in_reach"] = no_push
+    figures["parts_born_on_old_objects_after_move"] = round(float(np.mean(late_parts)), 2)
+    figures["map_rates"] = [round(float(x), 4) for x in rates.as_array()]
+    figures["mode_rates"] = [round(float(x), 4) for x in mode_rates.as_array()]
     plots = [
-        plot_curves(args.out / "selection_quality.png", {p: curves[p] for p in POLICIES},
+        plot_curves(args.out / "selection_quality.png", {p: curves[p] for p in policies},
                     xlabel="pushes", ylabel="Fowlkes-Mallows", ylim=(0, 1.02),
                     title=f"operator move after {args.random_pushes} random pushes"),
         plot_curves(args.out / "selection_on_new.png",
-                    {p: curves[f"{p}/on_new"] for p in POLICIES},
+                    {p: curves[f"{p}/on_new"] for p in policies},
                     xlabel="push after the operator move", ylabel="share on new objects",
                     ylim=(0, 1.02), title="where the selected pushes go"),
     ]
     cfg = {"trials": args.trials, "random_pushes": args.random_pushes,
            "selected_pushes": args.selected_pushes, "world": args.world, "seed": args.seed,
            "samples": args.samples, "J": 100, "K": 100, "alpha": config.alpha,
-           "calibration_scenes": args.calibration_scenes}
-    raw = {"quality": {p: q[p].tolist() for p in POLICIES},
-           "on_new": {p: on_new[p].tolist() for p in POLICIES}}
+           "calibration_scenes": args.calibration_scenes, "policies": list(policies)}
+    raw = {"quality": {p: q[p].tolist() for p in policies},
+           "where": {p: where[p].tolist() for p in policies}}
     return summary("selection", cfg, curves, figures, plots, started, args.out, raw)

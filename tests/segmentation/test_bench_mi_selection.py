@@ -1,0 +1,45 @@
+"""`nudge bench mi` and `nudge bench selection` (synthetic world) at smoke size: the DESIGN.md
+JSON shape and the figures the README quotes."""
+
+import json
+
+from server.cli import main
+
+
+def test_mi_bench_smoke(tmp_path, capsys):
+    code = main(["bench", "mi", "--seeds", "2", "--reference-samples", "0", "--parts", "20",
+                 "--repeats", "1", "--out", str(tmp_path)])
+    res = json.loads(capsys.readouterr().out)
+    assert code == 0 and res["experiment"] == "mi"
+    assert set(res) >= {"config", "curves", "figures", "plots", "seconds", "provenance"}
+    f = res["figures"]
+    for est in ("rao-blackwell", "nested"):
+        for key in ("bias", "rel_error/mean", "spread", "regret/mean", "se_over_spread"):
+            assert f"{est}/S200/{key}" in f
+        assert f[f"{est}/seconds_per_ranking"] > 0
+        assert 0 <= f[f"{est}/S200/regret/mean"] <= 1
+    assert f["exact/min"] < 0.02 < 1.0 < f["exact/max"]
+    assert (tmp_path / "mi_vs_exact.png").stat().st_size > 1000
+
+
+def test_mi_bench_bad_input_is_exit_2(capsys):
+    assert main(["bench", "mi", "--seeds", "1"]) == 2
+    assert capsys.readouterr().err.startswith("nudge: error:")
+
+
+def test_selection_bench_policies_smoke(tmp_path, capsys):
+    code = main(["bench", "selection", "--world", "synthetic", "--trials", "2",
+                 "--calibration-scenes", "1", "--random-pushes", "4", "--selected-pushes", "3",
+                 "--samples", "60", "--policies", "mi,random,mi-born-before,mi-all-seen",
+                 "--out", str(tmp_path)])
+    res = json.loads(capsys.readouterr().out)
+    assert code == 0
+    f = res["figures"]
+    for p in ("mi", "mi-born-before", "mi-all-seen"):
+        assert len(res["curves"][f"{p}-random"]["mean"]) == 8
+        assert f"{p}-random/pushes_11_13_se" in f
+        shares = [f[f"{p}/share_on_new"], f[f"{p}/share_on_old_new_parts"],
+                  f[f"{p}/share_on_old_parts"]]
+        assert abs(sum(shares) - 1) < 1e-6
+    assert (tmp_path / "selection-partial.json").exists()
+    assert main(["bench", "selection", "--policies", "mi,bogus"]) == 2
