@@ -125,7 +125,7 @@ def create_app(settings: Settings) -> FastAPI:
         return await call_next(request)
 
     for r in (sessions.router, actions.router, labels.router, replay.router, scenes.router,
-              live.router, visual_prior.router):
+              scenes.sets_router, live.router, visual_prior.router):
         app.include_router(r)
     app.mount("/static", StaticFiles(directory=str(live.WEB_DIR)), name="static")
     return app

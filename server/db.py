@@ -96,6 +96,12 @@ CREATE TABLE IF NOT EXISTS scenes (
     record_json TEXT NOT NULL,
     created REAL NOT NULL
 );
+-- object sets uploaded over REST (nudge.object-set/1), by name
+CREATE TABLE IF NOT EXISTS object_sets (
+    name TEXT PRIMARY KEY,
+    record_json TEXT NOT NULL,
+    created REAL NOT NULL
+);
 -- named operators: only a hash of each token is kept
 CREATE TABLE IF NOT EXISTS operators (
     name TEXT PRIMARY KEY,
@@ -421,19 +427,24 @@ class Store:
 
     # ------------------------------------------------------------------ scenes
 
-    def add_scene(self, name: str, record: dict[str, Any]) -> None:
-        """Keep an uploaded scene file; ValueError if the name is taken."""
+    def add_scene(self, name: str, record: dict[str, Any], table: str = "scenes") -> None:
+        """Keep an uploaded scene file (or, table "object_sets", an object set); ValueError if
+        the name is taken."""
+        if table not in ("scenes", "object_sets"):
+            raise ValueError(f"no table {table!r}")
         with self._lock:
-            taken = self._conn.execute("SELECT 1 FROM scenes WHERE name=?", (name,)).fetchone()
+            taken = self._conn.execute(f"SELECT 1 FROM {table} WHERE name=?", (name,)).fetchone()
         if taken:
-            raise ValueError(f"a scene named {name!r} exists")
-        self._tx([("INSERT INTO scenes (name, record_json, created) VALUES (?,?,?)",
+            raise ValueError(f"{'a scene' if table == 'scenes' else 'an object set'} named {name!r} exists")
+        self._tx([(f"INSERT INTO {table} (name, record_json, created) VALUES (?,?,?)",
                    (name, dumps(record), time.time()))], durable=True)
 
-    def scenes(self) -> dict[str, dict[str, Any]]:
-        """Uploaded scene files by name, oldest first."""
+    def scenes(self, table: str = "scenes") -> dict[str, dict[str, Any]]:
+        """Uploaded scene files (or object sets) by name, oldest first."""
+        if table not in ("scenes", "object_sets"):
+            raise ValueError(f"no table {table!r}")
         with self._lock:
-            rows = self._conn.execute("SELECT name, record_json FROM scenes ORDER BY created").fetchall()
+            rows = self._conn.execute(f"SELECT name, record_json FROM {table} ORDER BY created").fetchall()
         return {n: json.loads(r) for n, r in rows}
 
     # --------------------------------------------------------------- operators

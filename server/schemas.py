@@ -41,6 +41,8 @@ class SessionCreate(_In):
 
     kind: Kind = "segmentation"
     scene: SceneName | None = None
+    #: recognition: the object set (built-in or uploaded), the same as `scene`
+    objects: SceneName | None = None
     seed: Seed | None = None
     mode: Mode = "manual"
 

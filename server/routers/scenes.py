@@ -36,3 +36,31 @@ async def upload_scene(
     out = await manager.add_scene(scene)
     out["uploaded_by"] = ACTOR.get()
     return out
+
+
+sets_router = APIRouter(prefix="/api/object-sets", tags=["scenes"])
+
+
+@sets_router.get("", response_model=list[SceneOut])
+async def list_object_sets(manager: ManagerDep) -> list[dict]:
+    """Every object set a recognition session can be made on (`POST /api/sessions
+    {"kind": "recognition", "objects": NAME}`, or `"scene": "NAME[:object]"`)."""
+    return manager.list_object_sets()
+
+
+@sets_router.post("", status_code=201, response_model=SceneOut, dependencies=[Operator])
+async def upload_object_set(
+    manager: ManagerDep,
+    objects: Annotated[dict[str, Any], Body(description="an object set, nudge.object-set/1")],
+) -> dict:
+    """Keep an object set under its `name` for new recognition sessions, checked in full now
+    (fields, model files, names): 422 with the field at fault, 409 for a name taken. Its
+    library is taught when the first session on it starts (minutes; the session shows
+    "starting"), then cached by the set's content hash."""
+    try:
+        json.dumps(objects, allow_nan=False)
+    except ValueError:
+        raise Refused(422, "the object set holds NaN or infinity") from None
+    out = await manager.add_object_set(objects)
+    out["uploaded_by"] = ACTOR.get()
+    return out

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Response
 
 from server.deps import Anyone, ManagerDep, Operator, SessionDep
 from server.schemas import ModeChange, PartsOut, SessionCreate, SessionOut
-from server.sessions import SegmentationSession
+from server.sessions import Refused, SegmentationSession
 from server.sessions.audit import audited, record
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
@@ -16,7 +16,10 @@ router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 async def create_session(body: SessionCreate, manager: ManagerDep) -> dict:
     """A new session: its scene is checked (422 for an unknown one), then the robot starts in
     the background (`status` "starting" until its first look); 429 past the live limit."""
-    s = await manager.create(body.kind, body.scene, body.seed, body.mode)
+    if body.objects is not None and (body.kind != "recognition" or body.scene is not None):
+        raise Refused(422, "`objects` names a recognition session's object set; give it "
+                           "instead of `scene`, with kind recognition")
+    s = await manager.create(body.kind, body.objects or body.scene, body.seed, body.mode)
     await record(s, "create", detail={"kind": body.kind, "scene": s.scene, "seed": s.seed})
     return s.state()
 

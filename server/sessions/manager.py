@@ -70,8 +70,10 @@ class SessionManager:
         self._pool: Any = None
         #: the newest learned visual prior; sessions made from now on use it
         self.visual_prior: dict[str, Any] | None = store.latest_visual_prior()
-        #: scene files uploaded over REST (name -> nudge.scene/1 document)
+        #: scene files and object sets uploaded over REST (name -> nudge.scene/1 or
+        #: nudge.object-set/1 document)
         self.uploaded_scenes: dict[str, dict[str, Any]] = store.scenes()
+        self.uploaded_sets: dict[str, dict[str, Any]] = store.scenes("object_sets")
 
     async def compute(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Run blocking inference off the event loop, one job at a time (two cores shared).
@@ -169,19 +171,25 @@ class SessionManager:
         return base / "scenes"
 
     def scene_ref(self, kind: str, scene: str | None) -> str | None:
-        """What the episode is given for a session's scene: an uploaded scene's name becomes
-        the path of its file (written again from the store if it is gone); built-in names and
-        `--scene FILE` paths are given as they are."""
-        if kind != "segmentation" or scene is None:
+        """What the episode is given for a session's scene: an uploaded scene's name (or, for
+        recognition, an uploaded object set's, optionally "set:object") becomes the path of
+        its file (written again from the store if it is gone); built-in names and `--scene
+        FILE` paths are given as they are."""
+        if scene is None:
             return scene
-        record = self.uploaded_scenes.get(scene)
+        if kind == "segmentation":
+            name, rest, records, folder = scene, "", self.uploaded_scenes, "scenes"
+        else:
+            name, sep, obj = scene.partition(":")
+            rest, records, folder = (sep + obj), self.uploaded_sets, "object-sets"
+        record = records.get(name)
         if record is None:
             return scene
-        path = self.scenes_dir() / f"{scene}.json"
+        path = self.scenes_dir().parent / folder / f"{name}.json"
         if not path.is_file():
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(record))
-        return str(path)
+        return str(path) + rest
 
     async def add_scene(self, record: dict[str, Any]) -> dict[str, Any]:
         """POST /api/scenes: check an uploaded scene file in full (422 naming the field at
@@ -204,6 +212,37 @@ class SessionManager:
             raise Refused(409, str(exc)) from None
         self.uploaded_scenes[name] = record
         return {"name": name, "source": "uploaded", "objects": len(spec.objects)}
+
+    async def add_object_set(self, record: dict[str, Any]) -> dict[str, Any]:
+        """POST /api/object-sets: check an uploaded object set in full (422 naming the field;
+        409 for a name taken), keep it, answer its listing entry. Its library is taught when
+        the first recognition session on it starts (cached by the set's content hash)."""
+        from robots.object_set_file import ObjectSetError, parse_object_set
+        from robots.recognition_objects import SETS
+
+        name = record.get("name") if isinstance(record, dict) else None
+        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", name) or name.endswith(".json"):
+            raise Refused(422, "name must be 1..64 letters, digits, '.', '_' or '-' (not ending in .json)")
+        if name in SETS or name in self.uploaded_sets:
+            raise Refused(409, f"an object set named {name!r} exists")
+        try:
+            got = await asyncio.to_thread(parse_object_set, record, None)
+        except ObjectSetError as exc:
+            raise Refused(422, str(exc)) from None
+        try:
+            await asyncio.to_thread(self.store.add_scene, name, record, "object_sets")
+        except ValueError as exc:
+            raise Refused(409, str(exc)) from None
+        self.uploaded_sets[name] = record
+        return {"name": name, "source": "uploaded", "objects": len(got.objects)}
+
+    def list_object_sets(self) -> list[dict[str, Any]]:
+        from robots.recognition_objects import SETS
+
+        out: list[dict[str, Any]] = [{"name": n, "source": "built-in", "objects": None} for n in SETS]
+        for n, rec in self.uploaded_sets.items():
+            out.append({"name": n, "source": "uploaded", "objects": len(rec.get("objects") or [])})
+        return out
 
     def list_scenes(self) -> list[dict[str, Any]]:
         from robots.scene import SCENES

@@ -51,3 +51,35 @@ def test_uploaded_scenes_survive_a_restart(make_client, tmp_path) -> None:
     first.__exit__(None, None, None)
     again = make_client(db=db)
     assert "duck-and-mug" in {s["name"] for s in again.get("/api/scenes").json()}
+
+
+def _panel(rgb: list[float]) -> dict:
+    return {"centre": [0.0, 0.0, 0.0], "half_extents": [0.03, 0.03, 0.05], "yaw": 0.0, "rgb": rgb,
+            "shape": "box"}
+
+
+SET = {"format": "nudge.object-set/1", "name": "two-boxes",
+       "objects": [{"name": "red", "panels": [_panel([0.9, 0.1, 0.1])]},
+                   {"name": "blue", "panels": [_panel([0.1, 0.1, 0.9])]}]}
+
+
+def test_upload_an_object_set_and_make_a_recognition_session_on_it(client: TestClient) -> None:
+    r = client.post("/api/object-sets", json=SET, headers=AUTH)
+    assert r.status_code == 201, r.text
+    assert r.json()["objects"] == 2 and r.json()["source"] == "uploaded"
+    listed = {s["name"]: s["source"] for s in client.get("/api/object-sets").json()}
+    assert listed["two-boxes"] == "uploaded" and listed["cups"] == "built-in"
+    assert client.post("/api/object-sets", json=SET, headers=AUTH).status_code == 409
+    one = {**SET, "name": "one", "objects": SET["objects"][:1]}
+    bad = client.post("/api/object-sets", json=one, headers=AUTH)
+    assert bad.status_code == 422 and "objects" in bad.json()["detail"]
+    assert "one" not in {s["name"] for s in client.get("/api/object-sets").json()}
+
+    s = client.post("/api/sessions", json={"kind": "recognition", "objects": "two-boxes"}, headers=AUTH)
+    assert s.status_code == 201, s.text
+    assert s.json()["scene"] == "two-boxes" and s.json()["kind"] == "recognition"
+    manager = client.app.state.manager
+    ref = manager.scene_ref("recognition", "two-boxes:red")
+    assert ref.endswith("two-boxes.json:red")  # the episode is given the stored file
+    mixed = client.post("/api/sessions", json={"kind": "segmentation", "objects": "two-boxes"}, headers=AUTH)
+    assert mixed.status_code == 422
