@@ -171,6 +171,9 @@ class InHandRobot:
         self.body: int | None = None
         self.spec: ObjectSpec | None = None
         self.grasp_yaw_deg = 0.0
+        self._p_object_body = np.zeros(3)  # the held body's origin in the object frame
+        self._textures: dict[str, int] = {}
+        self._assets: Any = None  # a temporary folder for the seeded prints of held models
 
     # ---------------------------------------------------------------- scene
 
@@ -183,25 +186,79 @@ class InHandRobot:
             pb.createMultiBody(0, -1, vis, basePosition=[far, 0.0, z], physicsClientId=self.client)
 
     def hold(self, spec: ObjectSpec, grasp_yaw_deg: float = 0.0) -> None:
-        """Put `spec` in the hand, turned by grasp_yaw_deg about the hand's z axis."""
+        """Put `spec` in the hand, turned by grasp_yaw_deg about the hand's z axis. Panels
+        become one multi-link body; a model (URDF or mesh) is loaded with its bounding box's
+        centre at the object's origin, textured as its set file says."""
         if self.body is not None:
             pb.removeBody(self.body, physicsClientId=self.client)
+            self.body = None
         cid = self.client
-        # Each panel's pose in the object frame is its visual frame; the links sit at the
-        # base origin, fixed.
-        shapes = [self._visual(p) for p in spec.panels]
-        n = len(spec.panels) - 1
-        self.body = pb.createMultiBody(
-            baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=shapes[0],
-            linkMasses=[0.0] * n, linkCollisionShapeIndices=[-1] * n,
-            linkVisualShapeIndices=shapes[1:],
-            linkPositions=[[0.0, 0.0, 0.0]] * n, linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * n,
-            linkInertialFramePositions=[[0, 0, 0]] * n, linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
-            linkParentIndices=[0] * n, linkJointTypes=[pb.JOINT_FIXED] * n,
-            linkJointAxis=[[0, 0, 1]] * n, physicsClientId=cid)
+        if spec.model is not None:
+            self.body, self._p_object_body = self._model_body(spec)
+        else:
+            self._p_object_body = np.zeros(3)
+            # Each panel's pose in the object frame is its visual frame; the links sit at the
+            # base origin, fixed.
+            shapes = [self._visual(p) for p in spec.panels]
+            n = len(spec.panels) - 1
+            self.body = pb.createMultiBody(
+                baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=shapes[0],
+                linkMasses=[0.0] * n, linkCollisionShapeIndices=[-1] * n,
+                linkVisualShapeIndices=shapes[1:],
+                linkPositions=[[0.0, 0.0, 0.0]] * n, linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * n,
+                linkInertialFramePositions=[[0, 0, 0]] * n, linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
+                linkParentIndices=[0] * n, linkJointTypes=[pb.JOINT_FIXED] * n,
+                linkJointAxis=[[0, 0, 1]] * n, physicsClientId=cid)
         self.spec = spec
         self.grasp_yaw_deg = float(grasp_yaw_deg)
         self._place()
+
+    def _model_body(self, spec: ObjectSpec) -> tuple[int, np.ndarray]:
+        """The body of a held model and its base's position in the object frame (3,) metres
+        (minus its bounding box's centre: the hand holds the box's centre)."""
+        from robots.model_bounds import spawn_model
+
+        m = spec.model
+        assert m is not None
+        cid = self.client
+        try:
+            body = spawn_model(pb, cid, m.kind, m.path, m.scale, 0.0, [0.0, 0.0, 0.0], [0, 0, 0, 1])
+        except pb.error as exc:
+            raise RuntimeError(f"pybullet could not load {m.path}: {exc}") from None
+        if body < 0:
+            raise RuntimeError(f"pybullet could not load {m.path}")
+        length, width, height, dx, dy, z_bottom = m.box
+        offset = -np.array([dx, dy, z_bottom + height / 2])
+        if m.texture != "none":
+            for link in range(-1, pb.getNumJoints(body, physicsClientId=cid)):
+                pb.changeVisualShape(body, link, textureUniqueId=self._model_texture(spec, link),
+                                     rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
+        return body, offset
+
+    def _model_texture(self, spec: ObjectSpec, link: int) -> int:
+        """The texture id of one link of a held model: its image, or for "auto" the
+        catalogue's seeded print drawn from the object's name (as scene files do)."""
+        m = spec.model
+        assert m is not None
+        key = f"{spec.name}#{link}#{m.texture}"
+        if key not in self._textures:
+            if m.texture == "auto":
+                import tempfile
+
+                import cv2
+
+                from robots.catalogue import texture
+                from robots.scene import Placement
+
+                if self._assets is None:
+                    self._assets = tempfile.TemporaryDirectory(prefix="nudge-inhand-")
+                img = texture(Placement(spec.name, 0.0, 0.0, 0.0, m).shape(), 256, link + 1)
+                path = Path(self._assets.name) / f"{hashlib.sha1(key.encode()).hexdigest()[:12]}.png"
+                cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            else:
+                path = Path(m.texture)
+            self._textures[key] = pb.loadTexture(str(path), physicsClientId=self.client)
+        return self._textures[key]
 
     def _visual(self, p: Panel) -> int:
         pose = {"rgbaColor": [*p.rgb, 1.0], "visualFramePosition": list(p.centre),
@@ -218,7 +275,9 @@ class InHandRobot:
         r, p, _ = forward(self.q, self.config)
         r_obj = r @ _rot("z", self.grasp_yaw_deg)
         x, y, z, w = Rotation.from_matrix(r_obj).as_quat()
-        pb.resetBasePositionAndOrientation(self.body, p.tolist(), [x, y, z, w], physicsClientId=self.client)
+        p_body = p + r_obj @ self._p_object_body
+        pb.resetBasePositionAndOrientation(self.body, p_body.tolist(), [x, y, z, w],
+                                           physicsClientId=self.client)
 
     # ---------------------------------------------------------------- joints and views
 
@@ -287,6 +346,9 @@ class InHandRobot:
         if self.client is not None and self.client >= 0:
             pb.disconnect(physicsClientId=self.client)
             self.client = -1
+        if self._assets is not None:
+            self._assets.cleanup()
+            self._assets = None
 
 
 def viewpoint_errors(robot: InHandRobot, rng: np.random.Generator, n: int = 200) -> np.ndarray:
@@ -334,10 +396,15 @@ def _code_version() -> str:
 
 def set_fingerprint(specs: list[ObjectSpec], robot_config: InHandConfig,
                     exploration: ExplorationConfig | None, features: FeatureConfig, seed: int) -> str:
-    """A short hash of everything a learned library depends on (its cache key)."""
-    blob = json.dumps({"specs": [repr(s) for s in specs], "robot": _plain(robot_config.__dict__),
+    """A short hash of everything a learned library depends on (its cache key): the objects
+    (a set file's objects by their content digests, which cover the model files), the robot,
+    exploration and feature settings, the seed."""
+    # Libraries taught before PHOG had a choice of voting pixels used Sobel votes: leaving
+    # that default out keeps their cache keys.
+    feats = {k: v for k, v in features.__dict__.items() if not (k == "phog_edges" and v == "sobel")}
+    blob = json.dumps({"specs": [s.cache_key() for s in specs], "robot": _plain(robot_config.__dict__),
                        "exploration": _plain((exploration or ExplorationConfig()).__dict__),
-                       "features": features.__dict__, "seed": seed, "version": LIBRARY_VERSION},
+                       "features": feats, "seed": seed, "version": LIBRARY_VERSION},
                       sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
@@ -349,11 +416,13 @@ LIBRARY_VERSION = 3
 def learned_library(set_name: str, specs: list[ObjectSpec], cache_dir: str | Path, seed: int = 0,
                     robot_config: InHandConfig | None = None,
                     exploration: ExplorationConfig | None = None,
-                    progress: Any = None) -> Library:
+                    progress: Any = None, features: FeatureConfig | None = None) -> Library:
     """The library of a whole object set, taught once and cached under
-    cache_dir/<set>-<fingerprint>; later calls load the stored maps instead of re-learning."""
+    cache_dir/<set>-<fingerprint>; later calls load the stored maps instead of re-learning.
+    features: the descriptor settings (default `FeatureConfig()`); observations must use the
+    library's (`Library.features`)."""
     rc = robot_config or InHandConfig()
-    features = FeatureConfig()
+    features = features or FeatureConfig()
     folder = Path(cache_dir) / f"{set_name}-{set_fingerprint(specs, rc, exploration, features, seed)}"
     if (folder / "index.json").exists():
         lib = Library.load(folder)
@@ -377,7 +446,8 @@ def learned_library(set_name: str, specs: list[ObjectSpec], cache_dir: str | Pat
 
 
 def calibration_views(robot: InHandRobot, specs: list[ObjectSpec], n_per_object: int,
-                      rng: np.random.Generator, grasp_jitter_deg: float = 10.0
+                      rng: np.random.Generator, grasp_jitter_deg: float = 10.0,
+                      features: FeatureConfig | None = None
                       ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Fresh held-out views taken as recognition will take them, for calibrating the
     likelihood: per object, n views at viewpoints uniform on the region with the object
@@ -393,7 +463,7 @@ def calibration_views(robot: InHandRobot, specs: list[ObjectSpec], n_per_object:
         for target, g in zip(targets, grasps, strict=True):
             robot.hold(spec, float(g))
             img, _ = robot.look(target)
-            feats.append(view_features(*remove_background(img, rng)))
+            feats.append(view_features(*remove_background(img, rng), features or FeatureConfig()))
             vps.append(robot.object_viewpoint())
         out.append((np.asarray(vps, float).reshape(-1, 2), np.asarray(feats, np.float32)))
     return out
@@ -401,7 +471,8 @@ def calibration_views(robot: InHandRobot, specs: list[ObjectSpec], n_per_object:
 
 def learned_calibration(library_folder: str | Path, specs: list[ObjectSpec], n_per_object: int,
                         grasp_jitter_deg: float, seed: int = 0,
-                        robot_config: InHandConfig | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+                        robot_config: InHandConfig | None = None,
+                        features: FeatureConfig | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
     """`calibration_views` of a set, cached beside its library folder (`<folder>.calibration-
     <n>-<jitter>-<seed>.npz`) so that they are rendered once."""
     folder = Path(library_folder)
@@ -413,7 +484,7 @@ def learned_calibration(library_folder: str | Path, specs: list[ObjectSpec], n_p
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7919]))
     robot = InHandRobot(robot_config or InHandConfig(), np.random.default_rng(rng.integers(2**63)))
     try:
-        views = calibration_views(robot, specs, n_per_object, rng, grasp_jitter_deg)
+        views = calibration_views(robot, specs, n_per_object, rng, grasp_jitter_deg, features)
     finally:
         robot.close()
     arrays = {f"vp{i}": v for i, (v, _) in enumerate(views)}

@@ -1,7 +1,7 @@
 """The object library from the command line: teach objects in the simulated hand, list,
 rename, delete, and recognise a held object against the library.
 
-    python -m robots.inhand_library teach LIB --set cups [--object NAME ...] [--as NAME]
+    python -m robots.inhand_library teach LIB --set cups|SET.json [--object NAME ...] [--as NAME]
     python -m robots.inhand_library list LIB
     python -m robots.inhand_library rename LIB OLD NEW
     python -m robots.inhand_library delete LIB NAME
@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,8 @@ from core.recognition.view_map import MapGrid, ViewMaps
 from robots.inhand import InHandConfig, InHandRobot, learned_calibration, teach
 from robots.recognition_objects import SETS, object_set
 
+_SET_HELP = f"object set: {', '.join(sorted(SETS))}, or a set file (nudge.object-set/1, .json)"
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # type: ignore[override]
@@ -45,7 +48,7 @@ def _parser(prog: str = "python -m robots.inhand_library") -> argparse.ArgumentP
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("teach", help="explore objects in the hand and add them")
     t.add_argument("library")
-    t.add_argument("--set", choices=sorted(SETS), required=True)
+    t.add_argument("--set", required=True, help=_SET_HELP)
     t.add_argument("--object", action="append", help="object of the set (default: all)")
     t.add_argument("--as", dest="as_name", help="store under this name (one object only)")
     t.add_argument("--seed", type=int, default=0)
@@ -61,7 +64,7 @@ def _parser(prog: str = "python -m robots.inhand_library") -> argparse.ArgumentP
     d.add_argument("name")
     g = sub.add_parser("recognise", help="hold an object and recognise it against the library")
     g.add_argument("library")
-    g.add_argument("--set", choices=sorted(SETS), required=True)
+    g.add_argument("--set", required=True, help=_SET_HELP)
     g.add_argument("--object", required=True)
     g.add_argument("--criterion", choices=["variance", "entropy", "random"], default="variance")
     g.add_argument("--seed", type=int, default=0)
@@ -113,7 +116,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         try:
             for spec, rng in zip(specs, rngs[1:], strict=True):
                 if args.as_name is not None:
-                    spec = type(spec)(args.as_name, spec.panels, spec.mark)
+                    spec = replace(spec, name=args.as_name)
                 teach(robot, spec, lib, rng, ExplorationConfig(max_frames=args.max_frames, region=rc.region))
         finally:
             robot.close()
@@ -148,11 +151,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     try:
         robot.hold(spec, float(world.uniform(-10.0, 10.0)))
         img, vp = robot.look(rc.region.sample_uniform(world, 1)[0])
-        rec.start(rng, view_features(*remove_background(img, rng)), vp)
+        rec.start(rng, view_features(*remove_background(img, rng), lib.features), vp)
         while not rec.done:
             prop = rec.propose(rng)
             img, vp = robot.look(prop.viewpoint)
-            rec.observe(rng, vp, view_features(*remove_background(img, rng)))
+            rec.observe(rng, vp, view_features(*remove_background(img, rng), lib.features))
     finally:
         robot.close()
     p = rec.probabilities
@@ -171,7 +174,7 @@ def _calibrated(lib: Library, maps: ViewMaps, set_name: str, n_views: int, rc: I
     if n_views == 0 or not known or lib.folder is None:
         return maps
     views = dict(zip(known, learned_calibration(lib.folder, [by_name[n] for n in known], n_views,
-                                                10.0, 0, rc), strict=True))
+                                                10.0, 0, rc, lib.features), strict=True))
     empty = (np.zeros((0, 2)), np.zeros((0, maps.dim), np.float32))
     return with_scale(maps, scale_map(maps, [views.get(n, empty) for n in lib.names]))
 

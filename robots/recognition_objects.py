@@ -19,13 +19,23 @@ builds the bodies.
   a coloured tape mark at one place: two inside (on the bottom, on the inner wall), three
   outside at azimuths that are in sight only near the edges of the reachable region; one
   unmarked, recognisable only by rejecting the others.
+
+Further sets are files (`nudge.object-set/1`, `robots.object_set_file`): `object_set` takes
+a path ending in .json. `robots/object_sets/` holds two, ambiguous by design: `tins.json`,
+the set the recognition settings are chosen on, and `blocks.json`, never used to choose
+anything.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from robots.scene import Model
 
 RGB = tuple[float, float, float]
 
@@ -55,11 +65,25 @@ class Panel:
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    """A recognition object: its name, panels, and what makes it different (for reports)."""
+    """A recognition object: its name, panels, and what makes it different (for reports).
+
+    model: instead of panels, a user's URDF or mesh (`robots.scene.Model`: file, scale,
+    texture, bounding box), held with its bounding box's centre at the object's origin.
+    digest: for objects read from a set file (`robots.object_set_file`), the SHA-256 of the
+    object's entry and the files it uses; learned libraries are cached under it."""
 
     name: str
     panels: tuple[Panel, ...]
     mark: str
+    model: Model | None = None
+    digest: str = ""
+
+    def cache_key(self) -> str:
+        """What a learned library of this object depends on: its digest, or for a built-in
+        object its panels (written as before models existed, so built-in caches stay)."""
+        if self.digest:
+            return self.digest
+        return f"ObjectSpec(name={self.name!r}, panels={self.panels!r}, mark={self.mark!r})"
 
 
 BOX_HALF = (0.035, 0.030, 0.045)
@@ -169,7 +193,23 @@ SETS = {"boxes": boxes, "cups": cups}
 
 
 def object_set(name: str) -> list[ObjectSpec]:
-    """The named set ("boxes" or "cups")."""
+    """The named set ("boxes" or "cups") or the objects of a set file (a path ending in
+    .json, `robots.object_set_file`); ValueError naming the set, or the file's field."""
+    from robots.object_set_file import is_object_set_file, load_object_set
+
+    if is_object_set_file(name):
+        return list(load_object_set(name).objects)
     if name not in SETS:
-        raise ValueError(f"unknown object set {name!r} (choose from {', '.join(SETS)})")
+        raise ValueError(f"unknown object set {name!r} (choose from {', '.join(SETS)}, or a "
+                         "set file: nudge.object-set/1, .json)")
     return SETS[name]()
+
+
+def set_label(name: str) -> str:
+    """The name a set's libraries are cached under: a built-in set's name, or a set file's
+    `name` field (its digest tells versions apart)."""
+    from robots.object_set_file import is_object_set_file, load_object_set
+
+    if is_object_set_file(name):
+        return load_object_set(name).name
+    return Path(name).name

@@ -24,8 +24,10 @@ The average is broad on purpose (30 neighbours: with 120 views on the paper's re
 25 degrees around a cell). The regions to distrust are broad (the pole, a 10-degree band
 at the region's edges); a distinguishing mark shows in a small patch, and its partly visible
 views are far from the map too, so a fine-grained scale would also discount the very views
-that tell the objects apart (measured on the cups: 12 neighbours cost the variance
-criterion up to 10 points of accuracy at iterations 4-11, 30 neighbours none).
+that tell the objects apart. The defaults (30 neighbours, floor 1, cap 4) were chosen on the
+training set `robots/object_sets/tins.json`: 12 and 60 neighbours and caps 2 and 8 were
+within 0.02 of them in mean planned accuracy, floor 0.5 within 0.04 either way
+(docs/experiments.md).
 """
 
 from __future__ import annotations
@@ -111,6 +113,17 @@ def scale_map(maps: ViewMaps, views: list[HeldOut], k_nearest: int = 30, smoothi
         if local is not None:
             out[k] = np.clip(local / rms_all, floor, cap)
     return out
+
+
+def normalising_dims(maps: ViewMaps, views: list[HeldOut], sigma: float) -> float:
+    """The D of the likelihood's normaliser -D log s (`particle_filter.FilterConfig.scale_dims`)
+    that goes with the filter's sigma: E[d^2] / sigma^2 over the held-out views, d their
+    distance to their own map. exp(-d^2 / 2 sigma^2) is a Gaussian density in D_f feature
+    dimensions of noise tau per dimension raised to tau^2 / sigma^2, and D_f tau^2 = E[d^2]
+    (at s = 1, where the scale map is measured relative to the set's rms distance)."""
+    if not sigma > 0:
+        raise ValueError("sigma must be positive")
+    return _rms_all(heldout_distances(maps, views)) ** 2 / sigma**2
 
 
 def with_scale(maps: ViewMaps, scale: np.ndarray | None) -> ViewMaps:

@@ -21,8 +21,11 @@ from core.recognition.background import to_lab
 class FeatureConfig:
     """Sizes of the descriptors.
 
-    phog_levels: pyramid levels (2 = the whole box and its 2 x 2 cells, 5 cells);
+    phog_levels: pyramid levels (2 = the whole box and its 2 x 2 cells, 5 cells; 3 = Bosch et
+        al.'s L = 2, 1 + 4 + 16 cells);
     phog_bins: orientation bins over [0, 180) degrees (unsigned gradients);
+    phog_edges: which pixels vote: "canny" (Bosch et al.: the Canny edge pixels, each its
+        gradient magnitude) or "sobel" (every pixel of the object, its gradient magnitude);
     ab_bins: bins per axis of the a*b* histogram over [-ab_range, ab_range];
     phog_weight, ab_weight: scale of each block in the joint vector (distance weights). The
         paper does not give them; PHOG is weighted 0.5 because from view to view its
@@ -32,10 +35,17 @@ class FeatureConfig:
 
     phog_levels: int = 2
     phog_bins: int = 20
+    phog_edges: str = "sobel"
     ab_bins: int = 15
     ab_range: float = 100.0
     phog_weight: float = 0.5
     ab_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.phog_edges not in ("canny", "sobel"):
+            raise ValueError(f"phog_edges must be canny or sobel, got {self.phog_edges!r}")
+        if self.phog_levels < 1 or self.phog_bins < 1:
+            raise ValueError("PHOG needs at least one level and one bin")
 
     @property
     def phog_size(self) -> int:
@@ -56,12 +66,19 @@ def _bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
     return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
-def phog(gray: np.ndarray, mask: np.ndarray, levels: int = 2, bins: int = 20) -> np.ndarray:
+#: Canny hysteresis thresholds on the L* channel (0..100), in gradient-magnitude units of
+#: OpenCV's 3x3 Sobel on L* scaled to 0..255
+CANNY_LOW, CANNY_HIGH = 30.0, 80.0
+
+
+def phog(gray: np.ndarray, mask: np.ndarray, levels: int = 2, bins: int = 20,
+         edges: str = "sobel") -> np.ndarray:
     """Pyramid of histograms of oriented gradients (Bosch et al.), normalised to sum 1.
 
-    gray: (H, W) float image; mask: (H, W) bool object pixels. Gradients come from 3x3 Sobel
-    filters; each pixel of the (slightly dilated) mask votes its gradient magnitude into the
-    bin of its unsigned orientation. The pyramid is laid over the mask's bounding box, so the
+    gray: (H, W) float image (L*, 0..100); mask: (H, W) bool object pixels. Gradients come
+    from 3x3 Sobel filters; the pixels of the (slightly dilated) mask vote their gradient
+    magnitude into the bin of their unsigned orientation: with edges="canny" (Bosch et al.)
+    only the Canny edge pixels among them, with "sobel" all of them. The pyramid is laid over the mask's bounding box, so the
     descriptor does not change when the object shifts in the image. Returns
     (bins * sum_l 4**l,); all zeros + uniform fallback when there is no gradient at all.
     """
@@ -76,6 +93,9 @@ def phog(gray: np.ndarray, mask: np.ndarray, levels: int = 2, bins: int = 20) ->
     b = np.minimum((ang / 180.0 * bins).astype(np.int64), bins - 1)
     # Dilate so that the object's outline (gradients on the border) is part of its shape.
     voting = cv2.dilate(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    if edges == "canny":
+        g8 = np.clip(g * 2.55, 0, 255).astype(np.uint8)
+        voting &= cv2.Canny(g8, CANNY_LOW, CANNY_HIGH, L2gradient=True) > 0
     r0, r1, c0, c1 = _bbox(voting)
     out = []
     for level in range(levels):
@@ -122,7 +142,7 @@ def view_features(crop_rgb: np.ndarray, mask: np.ndarray, config: FeatureConfig 
     """
     lab = to_lab(crop_rgb)
     gray = lab[..., 0]
-    p = phog(gray, mask, config.phog_levels, config.phog_bins)
+    p = phog(gray, mask, config.phog_levels, config.phog_bins, config.phog_edges)
     h = ab_histogram(lab, mask, config.ab_bins, config.ab_range)
     return np.concatenate([config.phog_weight * np.sqrt(p),
                            config.ab_weight * np.sqrt(h)]).astype(np.float32)

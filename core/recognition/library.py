@@ -172,15 +172,15 @@ class Library:
             out.append(np.linalg.norm(np.einsum("fk,fkd->fd", w, f[idx]) - f, axis=1))
         return np.concatenate(out) if out else np.zeros(0)
 
-    def calibrated_sigma(self, quantile: float = 0.5, scale: float = 2.0, default: float = 0.1,
+    def calibrated_sigma(self, quantile: float = 0.5, scale: float = 1.5, default: float = 0.1,
                          min_heldout: int = 20) -> float:
         """A likelihood scale from held-out views: `scale` times the `quantile` of their
         distance to their own map.
 
         The held-out distance is measured at the view's exact pose, but particles sit a few
-        degrees off it and the grasp is not known: the scale is doubled by default (on the
-        simulated cups this gives planned trials a lead of >= 15 points over random ones at
-        every iteration from the third; the plain median makes the filter overconfident).
+        degrees off it and the grasp is not known: the scale is 1.5 by default, chosen on the
+        training set `robots/object_sets/tins.json` among 1, 1.25, 1.5, 2 and 3 (the plain
+        median makes the filter overconfident).
         Exploration keeps few held-out views of objects whose look changes fast (almost every
         frame of a box becomes a keyframe; one box library had none): with fewer than
         `min_heldout`, the keyframes' leave-one-out distances are pooled in. `default` only

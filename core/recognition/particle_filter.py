@@ -28,7 +28,15 @@ Where this departs from the printed paper, and why:
   and a badly learned cell must not rule out the true object for good.
 - Optionally (not in the paper) the maps carry a per-cell scale s (`ViewMaps.scale`, from
   held-out views, `core.recognition.calibration`): the distance is divided by s, so views
-  where an object's map is known to be unreliable count less.
+  where an object's map is known to be unreliable count less. The likelihood stays a
+  normalised one: a Gaussian of scale sigma s in D dimensions carries -D log s, without which
+  a hypothesis in an unreliable cell (s > 1) would score higher than one at the same distance
+  in a reliable cell. D is `scale_dims`, in the units of the tempered likelihood used here:
+  sigma is wider than the features' noise, and exp(-d^2 / 2 sigma^2) is the Gaussian density
+  raised to tau^2 / sigma^2 (tau the noise per dimension), so its normaliser is
+  D_features tau^2 / sigma^2 = E[d^2 at s = 1] / sigma^2
+  (`core.recognition.calibration.normalising_dims`); with the true noise as sigma it is the
+  features' dimension.
 """
 
 from __future__ import annotations
@@ -51,6 +59,8 @@ class FilterConfig:
     sigma: feature-distance scale of the likelihood (Hellinger units).
     outside_sigmas: particles outside the learned region are scored as if their features
         were this many sigmas away.
+    scale_dims: D of the normaliser -D log s of a per-cell likelihood scale s (see the module
+        notes; 0 gives the unnormalised likelihood). Ignored for maps without a scale.
     floor: particles every object keeps after resampling.
     log_mass_floor: an object's mass is kept at least this many nats below the best one's
         (None: no floor; then an object can reach P = 0 only if all its weights are zero).
@@ -63,6 +73,7 @@ class FilterConfig:
     motion_sigma_deg: float = 3.0
     sigma: float = 0.1
     outside_sigmas: float = 6.0
+    scale_dims: float = 0.25
     floor: int = 5
     log_mass_floor: float | None = 30.0
     resampling: Literal["bootstrap", "paper"] = "bootstrap"
@@ -75,6 +86,8 @@ class FilterConfig:
             raise ValueError("the particle floor must lie in [0, particles_per_object]")
         if self.sigma <= 0 or self.motion_sigma_deg < 0 or self.outside_sigmas <= 0:
             raise ValueError("sigma and outside_sigmas must be positive, motion noise >= 0")
+        if not self.scale_dims >= 0:
+            raise ValueError("scale_dims must be non-negative")
         if self.log_mass_floor is not None and not self.log_mass_floor > 0:
             raise ValueError("log_mass_floor must be positive (or None)")
         if self.resampling not in ("bootstrap", "paper"):
@@ -126,10 +139,11 @@ def log_likelihood(z: np.ndarray, objects: np.ndarray, viewpoints: np.ndarray, m
                    config: FilterConfig) -> tuple[np.ndarray, np.ndarray]:
     """log p(z | x_i) for every particle (N,), and the inside-learned-region flags (N,).
 
-    The corrected Eq. (12): -min(||z - V_est[x_phi]_{x_o}||, outside_sigmas s)^2 / (2 s^2) with
-    s = sigma (times the map's per-cell scale, if it has one); outside the learned region the
-    distance is `outside_sigmas * s` (so that is also the most one view can cost a
-    hypothesis: a robust likelihood, not in the paper).
+    The corrected Eq. (12), normalised for the per-cell scale s (sigma times the map's scale,
+    if it has one): -min(d^2 / (2 sigma^2 s^2) + D log s, outside_sigmas^2 / 2) with
+    d = ||z - V_est[x_phi]_{x_o}|| and D = `scale_dims`; outside the learned region the cost
+    is outside_sigmas^2 / 2 (so that is also the most one view can cost a hypothesis: a
+    robust likelihood, not in the paper).
     """
     z = np.asarray(z, dtype=np.float32)
     if z.shape != (maps.dim,):
@@ -143,15 +157,22 @@ def log_likelihood(z: np.ndarray, objects: np.ndarray, viewpoints: np.ndarray, m
     ez = np.take(feats, rows, axis=0) @ z
     zz = float(np.dot(z.astype(np.float64), z.astype(np.float64)))
     d2 = np.maximum(sq[rows] - 2.0 * ez.astype(np.float64) + zz, 0.0)
-    scale = maps.scale_at(rows)
+    return scaled_log_likelihood(d2, maps.scale_at(rows), inside, config), inside
+
+
+def scaled_log_likelihood(d2: np.ndarray, scale: np.ndarray | None, inside: np.ndarray,
+                          config: FilterConfig) -> np.ndarray:
+    """The filter's log-likelihood (see `log_likelihood`) from squared feature distances d2
+    (...), per-cell scales s (the same shape, or None for 1) and inside-learned-region flags.
+    Shared with the expected-entropy planner."""
+    cost = 0.5 * d2 / config.sigma**2
     if scale is not None:
-        d2 = d2 / (scale * scale)
-    out2 = config.outside_sigmas**2 * config.sigma**2
+        cost = cost / (scale * scale) + config.scale_dims * np.log(scale)
     # Robust: one view never costs a hypothesis more than being outside the learned region.
     # The maps are interpolated from keyframes and are poor in places; without the cap a
     # single badly learned view could rule out the true object for good.
-    d2 = np.where(inside, np.minimum(d2, out2), out2)
-    return -0.5 * d2 / config.sigma**2, inside
+    cap = 0.5 * config.outside_sigmas**2
+    return -np.where(inside, np.minimum(cost, cap), cap)
 
 
 def _lse(x: np.ndarray) -> float:

@@ -26,6 +26,11 @@ Departures from the printed equations (the evident intent is implemented):
   weighted mean of the entropies. Observations z_m are the expected views of M particles
   drawn by weight (systematically, so deterministically) after the move, each with
   p(z_m | a) = 1/M as in the paper.
+- The variance criterion does not use the maps' features where a hypothesis falls outside
+  its object's learned region (there they are extrapolated from distant keyframes, and their
+  spread is no difference between the objects). As the expected-entropy criterion scores
+  such a hypothesis by the filter's fixed outside likelihood, it counts here as the filter's
+  outside distance away from every learned hypothesis (`PlannerConfig.unlearned`).
 - With a per-cell likelihood scale on the maps (not in the paper) the expected entropy uses
   the filter's scaled likelihood, and the variance criterion's D is divided by the planning
   particles' mean squared scale at the candidate (spreads in units of the filter's noise).
@@ -40,7 +45,13 @@ import numpy as np
 from scipy.special import logsumexp
 from threadpoolctl import threadpool_limits
 
-from core.recognition.particle_filter import FilterConfig, FilterState, entropy, probabilities
+from core.recognition.particle_filter import (
+    FilterConfig,
+    FilterState,
+    entropy,
+    probabilities,
+    scaled_log_likelihood,
+)
 from core.recognition.particle_filter import object_log_mass as pf_object_log_mass
 from core.recognition.view_map import ViewMaps
 from core.recognition.view_sphere import ViewRegion
@@ -59,6 +70,12 @@ class PlannerConfig:
     n_alternatives: ranked alternatives reported beside the proposal.
     between_objects: the alpha term of the variance criterion compares the objects' mean
         expected views (see the module notes); False gives the pairwise sum of Eq. (21).
+    unlearned: how the variance criterion treats a hypothesis whose moved viewpoint lies
+        outside its object's learned region: "outside" (as the expected-entropy criterion
+        does: the map's extrapolated features are not used; the filter will score it by its
+        fixed outside distance, so it counts as that far from every learned hypothesis and
+        alike to the other unlearned ones), "drop" (left out of the spread), "extrapolate"
+        (the map's extrapolated features, as if learned).
     temperature: the expected-entropy criterion divides the filter's log-likelihood by this
         (a broader likelihood for planning only; 1 = the filter's own). Measured on the
         boxes, 4 and 16 changed nothing while the particle selection was the fault; kept as
@@ -76,6 +93,7 @@ class PlannerConfig:
     n_alternatives: int = 5
     between_objects: bool = True
     temperature: float = 1.0
+    unlearned: Literal["outside", "drop", "extrapolate"] = "outside"
 
     def __post_init__(self) -> None:
         if self.criterion not in ("variance", "entropy", "random"):
@@ -84,6 +102,8 @@ class PlannerConfig:
             raise ValueError("the planner needs particles and a non-empty raster")
         if not self.temperature > 0:
             raise ValueError("the planner's likelihood temperature must be positive")
+        if self.unlearned not in ("outside", "drop", "extrapolate"):
+            raise ValueError(f"unknown handling of unlearned hypotheses {self.unlearned!r}")
 
 
 @dataclass(frozen=True)
@@ -213,53 +233,76 @@ def _expected_views(state: FilterState, idx: np.ndarray, current_deg: np.ndarray
 
 
 def variance_scores(state: FilterState, current_deg: np.ndarray, candidates_deg: np.ndarray,
-                    pmaps: PlanningMaps, config: PlannerConfig) -> np.ndarray:
+                    pmaps: PlanningMaps, config: PlannerConfig,
+                    outside_distance: float = 0.6) -> np.ndarray:
     """D of Eq. (21)-(22) (as corrected, see the module notes) for every candidate, (C,).
 
     With per-object weight sums W_k = sum_{i in k} w_i, S_k = sum_{i in k} w_i z_i and
     Q_k = sum_{i in k} w_i ||z_i||^2 (per candidate), the pairs on one object give
     sum_{i,j in k} w_i w_j ||z_i - z_j||^2 = 2 W_k Q_k - 2 ||S_k||^2: everything follows from
     one (K, n) x (n, C P) product, O(N C P).
+
+    outside_distance: with `unlearned="outside"`, how far (feature units) an unlearned
+    hypothesis counts from the learned ones: the filter's outside distance,
+    outside_sigmas * sigma (`_scores` passes it). It is one extra coordinate: a learned
+    hypothesis has (z, 0), an unlearned one (mean, outside_distance), so pairs of unlearned
+    hypotheses are alike and a learned-unlearned pair differs by at least that much.
     """
     idx, lw = planning_particles(state, config.n_heaviest)
     obj = state.objects[idx]
     w = np.exp(lw)
-    z, _, rows = _expected_views(state, idx, current_deg, candidates_deg, pmaps)  # (n, C, P)
+    z, inside, rows = _expected_views(state, idx, current_deg, candidates_deg, pmaps)  # (n, C, P)
     n, c, p = z.shape
     scale = pmaps.maps.scale_at(rows.ravel())
     k = pmaps.maps.n_objects
+    # A hypothesis outside its object's learned region says nothing about how that object
+    # looks there: its map value was extrapolated from distant keyframes, and is not used.
+    m = np.ones((n, c)) if config.unlearned == "extrapolate" else inside.astype(np.float64)
+    if config.unlearned == "outside":
+        out = ~inside
+        # (the projected maps are centred on the learned cells' mean: 0 is that mean)
+        z = np.concatenate([np.where(out[:, :, None], 0.0, z),
+                            np.where(out, float(outside_distance), 0.0)[:, :, None]],
+                           axis=2).astype(np.float32)
+        m = np.ones((n, c))
+        p = z.shape[2]
     wo = np.zeros((k, n))
     wo[obj, np.arange(n)] = w  # object-membership times weight
-    wk = wo.sum(axis=1)  # (K,)
+    wk = wo @ m  # (K, C): each object's weight inside the learned region at each candidate
     # float64 products: the sums below are differences of large terms.
-    z64 = z.reshape(n, c * p).astype(np.float64)
+    z64 = (z * m[:, :, None]).reshape(n, c * p).astype(np.float64)
     s_k = (wo @ z64).reshape(k, c, p)  # (K, C, P)
-    q_k = wo @ np.einsum("ncp,ncp->nc", z, z, dtype=np.float64)  # (K, C)
-    s_same = np.sum(2.0 * wk[:, None] * q_k - 2.0 * np.einsum("kcp,kcp->kc", s_k, s_k), axis=0)
+    q_k = wo @ (m * np.einsum("ncp,ncp->nc", z, z, dtype=np.float64))  # (K, C)
+    s_same = np.sum(2.0 * wk * q_k - 2.0 * np.einsum("kcp,kcp->kc", s_k, s_k), axis=0)
+    wm = w[:, None] * m  # (n, C)
     if not config.between_objects:
         s_tot = s_k.sum(axis=0)  # (C, P)
-        s_all = 2.0 * wk.sum() * q_k.sum(axis=0) - 2.0 * np.einsum("cp,cp->c", s_tot, s_tot)
-        return _per_noise(config.alpha * (s_all - s_same) + config.beta * s_same, w, scale, n, c)
+        s_all = 2.0 * wk.sum(axis=0) * q_k.sum(axis=0) - 2.0 * np.einsum("cp,cp->c", s_tot, s_tot)
+        return _per_noise(config.alpha * (s_all - s_same) + config.beta * s_same, wm, scale, n, c)
     # Between objects: the weighted spread of the objects' mean expected features m_k,
     # sum_kl W_k W_l ||m_k - m_l||^2 = 2 (sum W)(sum W ||m||^2) - 2 ||sum W m||^2, and
-    # W_k ||m_k||^2 = ||S_k||^2 / W_k, sum W m = sum S.
-    has = wk > 0
-    wmsq = np.einsum("kcp,kcp->c", s_k[has], s_k[has] / wk[has, None, None])
+    # W_k ||m_k||^2 = ||S_k||^2 / W_k, sum W m = sum S (per candidate).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        per = np.where(wk > 0, np.einsum("kcp,kcp->kc", s_k, s_k) / wk, 0.0)
+    wmsq = per.sum(axis=0)
     s_tot = s_k.sum(axis=0)
-    between = 2.0 * wk.sum() * wmsq - 2.0 * np.einsum("cp,cp->c", s_tot, s_tot)
-    return _per_noise(config.alpha * between + config.beta * s_same, w, scale, n, c)
+    between = 2.0 * wk.sum(axis=0) * wmsq - 2.0 * np.einsum("cp,cp->c", s_tot, s_tot)
+    return _per_noise(config.alpha * between + config.beta * s_same, wm, scale, n, c)
 
 
-def _per_noise(d: np.ndarray, w: np.ndarray, scale: np.ndarray | None, n: int, c: int) -> np.ndarray:
+def _per_noise(d: np.ndarray, wm: np.ndarray, scale: np.ndarray | None, n: int, c: int) -> np.ndarray:
     """With a per-cell likelihood scale s, the spread D of a candidate counts in units of the
-    particles' mean squared scale there, sum_i w_i s_i^2 / sum_i w_i: where the maps of the
-    hypotheses are unreliable (a box seen from above, views just outside the taught region)
-    the filter trusts a view less, and a large spread there tells less. A mark that only one
-    object's map renders poorly hardly changes the mean. (Not in the paper.)"""
+    particles' mean squared scale there, sum_i w_i s_i^2 / sum_i w_i (over the particles
+    counted at that candidate, weights wm (n, C)): where the maps of the hypotheses are
+    unreliable (a box seen from above, views just outside the taught region) the filter
+    trusts a view less, and a large spread there tells less. A mark that only one object's
+    map renders poorly hardly changes the mean. (Not in the paper.)"""
     if scale is None:
         return d
     s2 = (scale * scale).reshape(n, c)
-    return d / ((w @ s2) / w.sum())
+    tot = wm.sum(axis=0)
+    mean = np.where(tot > 0, np.sum(wm * s2, axis=0) / np.where(tot > 0, tot, 1.0), 1.0)
+    return d / mean
 
 
 def expected_entropy(state: FilterState, current_deg: np.ndarray, candidates_deg: np.ndarray,
@@ -287,12 +330,10 @@ def expected_entropy(state: FilterState, current_deg: np.ndarray, candidates_deg
     sq = np.sum(z * z, axis=2)
     d2 = sq[:, obs][:, :, None] + sq[:, None, :] - 2.0 * np.matmul(zo, np.swapaxes(z, 1, 2))
     d2 = np.maximum(d2, 0.0)
-    scale = pmaps.maps.scale_at(rows.T.ravel())
-    if scale is not None:  # the filter's per-cell likelihood scale of each hypothesis
-        d2 = d2 / (scale * scale).reshape(c, 1, n)
-    out2 = (filter_config.outside_sigmas * filter_config.sigma) ** 2
-    d2 = np.where(inside[:, None, :], np.minimum(d2, out2), out2)  # the filter's robust cap
-    loglik = -0.5 * d2 / (config.temperature * filter_config.sigma**2) + lw[None, None, :]  # (C, M, n)
+    scale = pmaps.maps.scale_at(rows.T.ravel())  # the filter's per-cell scale of each hypothesis
+    ll = scaled_log_likelihood(d2, None if scale is None else scale.reshape(c, 1, n),
+                               inside[:, None, :], filter_config)
+    loglik = ll / config.temperature + lw[None, None, :]  # (C, M, n)
     k = pmaps.maps.n_objects
     mx = loglik.max(axis=2, keepdims=True)
     lik = np.exp(loglik - mx)
@@ -309,7 +350,8 @@ def _scores(state: FilterState, current_deg: np.ndarray, candidates: np.ndarray,
             filter_config: FilterConfig, config: PlannerConfig) -> np.ndarray:
     """Higher is better: expected information gain (entropy) or D (variance)."""
     if config.criterion == "variance":
-        return variance_scores(state, current_deg, candidates, pmaps, config)
+        return variance_scores(state, current_deg, candidates, pmaps, config,
+                               filter_config.outside_sigmas * filter_config.sigma)
     h_now = entropy(probabilities(state, pmaps.maps.n_objects))
     return h_now - expected_entropy(state, current_deg, candidates, pmaps, filter_config, config)
 

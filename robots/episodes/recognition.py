@@ -5,8 +5,9 @@ It implements `robots.episodes.protocol.RecognitionEpisode` (results: the datacl
 `robots.episodes.types`), and also gives `history()` (every iteration, for the benchmark).
 Viewpoints are [elevation, azimuth] in degrees in the hand frame (Eq. 1-2), the elevation
 the polar angle of `core.recognition.view_sphere` (0..180). `scene`
-names the object set, optionally with the held object: "cups", "boxes", "cups:cup-plain";
-without an object the seed picks one. The set's library is taught on first use and cached
+names the object set, optionally with the held object: "cups", "boxes", "cups:cup-plain", or
+an object-set file (`nudge.object-set/1`, `robots.object_set_file`) "path/set.json" or
+"path/set.json:object"; without an object the seed picks one. The set's library is taught on first use and cached
 on disk (`cache`, default ~/.cache/nudge/recognition), so later episodes load it.
 """
 
@@ -22,16 +23,25 @@ from threadpoolctl import threadpool_limits
 
 from core.recognition import particle_filter as pf
 from core.recognition.background import remove_background
-from core.recognition.calibration import scale_map, with_scale
+from core.recognition.calibration import normalising_dims, scale_map, with_scale
 from core.recognition.exploration import ExplorationConfig
 from core.recognition.features import view_features
-from core.recognition.planners import PlannerConfig, PlanningMaps
+from core.recognition.planners import PlannerConfig, PlanningMaps, expected_entropy
 from core.recognition.recogniser import Iteration, Recogniser, RecognitionConfig
 from core.recognition.view_sphere import normalize
 from robots.episodes.scenes import parse_object_scene
-from robots.episodes.types import Particles, RecognitionBelief, ViewCandidate
-from robots.inhand import InHandConfig, InHandRobot, learned_calibration, learned_library
-from robots.recognition_objects import object_set
+from robots.episodes.types import (
+    HeldPanel,
+    InHandScene,
+    Particles,
+    RecognitionBelief,
+    ViewCandidate,
+)
+from robots.inhand import InHandConfig, InHandRobot, forward, learned_calibration, learned_library
+from robots.recognition_objects import object_set, set_label
+
+#: neighbours of the kNN baseline's guess shown beside the filter's belief
+KNN_K = 3
 
 
 def _default_cache() -> Path:
@@ -71,20 +81,26 @@ class RecognitionEpisode:
         if obj is not None and obj not in self.names:
             raise ValueError(f"no object {obj!r} in the {set_name} set ({', '.join(self.names)})")
         self.robot_config = InHandConfig()
-        self.library = learned_library(set_name, specs, Path(cache) if cache else _default_cache(),
+        self.library = learned_library(set_label(set_name), specs, Path(cache) if cache else _default_cache(),
                                        seed=0, robot_config=self.robot_config,
                                        exploration=ExplorationConfig(max_frames=max_frames,
                                                                      region=self.robot_config.region))
         self.maps = self.library.maps()
         if calibration_views < 0:
             raise ValueError("calibration_views must be non-negative")
+        sigma = self.library.calibrated_sigma()
+        scale_dims = 0.0
         if calibration_views > 0:
             views = learned_calibration(self.library.folder, specs, int(calibration_views),
-                                        float(grasp_jitter_deg), 0, self.robot_config)
+                                        float(grasp_jitter_deg), 0, self.robot_config,
+                                        self.library.features)
+            # the normaliser of the per-cell scale, as the benchmark's --scale-dims auto
+            scale_dims = normalising_dims(self.maps, views, sigma)
             self.maps = with_scale(self.maps, scale_map(self.maps, views))
         self.config = RecognitionConfig(
-            filter=pf.FilterConfig(particles_per_object=particles, sigma=self.library.calibrated_sigma(),
-                                   resampling=resampling, region=self.robot_config.region),  # type: ignore[arg-type]
+            filter=pf.FilterConfig(particles_per_object=particles, sigma=sigma,
+                                   scale_dims=scale_dims, resampling=resampling,
+                                   region=self.robot_config.region),  # type: ignore[arg-type]
             planner=PlannerConfig(criterion=criterion, max_levels=3),  # type: ignore[arg-type]
             region=self.robot_config.region)
         self.pmaps = PlanningMaps(self.maps)
@@ -97,6 +113,9 @@ class RecognitionEpisode:
         self.robot = InHandRobot(self.robot_config, np.random.default_rng(s_robot))
         self._rng = np.random.default_rng(s_filter)
         self.rec = Recogniser(self.maps, self.config, self.pmaps)
+        self._knn = self.library.knn()
+        self._knn_names = [str(n) for n in self.library.objects]
+        self._views: list[np.ndarray] = []  # the features of every look, for the kNN guess
         self.n_display = int(n_display)
         self.move_seconds = float(move_seconds)
         self._stopped = False
@@ -105,19 +124,30 @@ class RecognitionEpisode:
 
     def _look(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         img, vp = self.robot.look(target)
-        return view_features(*remove_background(img, self._rng)), vp
+        return view_features(*remove_background(img, self._rng), self.library.features), vp
 
     check_scene = staticmethod(parse_object_scene)
 
     def _belief(self) -> RecognitionBelief:
         it = self.rec.history[-1]
         return RecognitionBelief(tuple(self.names), normalize(it.viewpoint),
-                                 np.asarray(it.probabilities, float), float(it.entropy))
+                                 np.asarray(it.probabilities, float), float(it.entropy),
+                                 self._knn_guess())
+
+    def _knn_guess(self) -> tuple[str, float] | None:
+        """The vision-only baseline (Sec. VI, k = 3 as `nudge bench recognition`'s "knn") on
+        the views seen so far: its most probable object and that probability."""
+        if not self._views:
+            return None
+        p = self._knn.sequence_probabilities(np.asarray(self._views), KNN_K)[-1]
+        k = int(np.argmax(p))
+        return self._knn_names[k], float(p[k])
 
     def reset(self) -> RecognitionBelief:
         """The object is put in the hand, turned to the start viewpoint, and seen once."""
         self.robot.hold(self.spec, self.grasp_yaw_deg)
         z, vp = self._look(self.start)
+        self._views = [z]
         self.rec.start(self._rng, z, vp)
         return self._belief()
 
@@ -156,6 +186,7 @@ class RecognitionEpisode:
                 raise RuntimeError("rotation aborted: stop latched")
             time.sleep(0.01)
         z, vp = self._look(v)
+        self._views.append(z)
         self.rec.observe(self._rng, vp, z)
         return self._belief()
 
@@ -171,6 +202,41 @@ class RecognitionEpisode:
         # The filter keeps its particles on the unnormalised chart; show the canonical point.
         return Particles(normalize(st.viewpoints[idx]), st.objects[idx].astype(np.int64),
                          w / w.sum())
+
+    def display(self) -> InHandScene:
+        """The set-up for the 3-D view: the held object's pieces and pose, the hand, the
+        head camera, and the expected entropy (Eq. 17-20, nats) of P(object) after turning to
+        each cell of the planner's first raster (whatever the planning criterion; no random
+        stream is used). A few hundred milliseconds at most on the default set."""
+        from scipy.spatial.transform import Rotation
+
+        from robots.sim import look_at
+
+        c = self.robot_config
+        R_world_hand, p_object, _ = forward(self.robot.q, c)
+        T_hand = np.eye(4)
+        T_hand[:3, :3] = R_world_hand
+        T_object = np.eye(4)
+        T_object[:3, :3] = R_world_hand @ Rotation.from_euler(
+            "z", self.robot.grasp_yaw_deg, degrees=True).as_matrix()
+        T_object[:3, 3] = p_object
+        held = self.robot.spec
+        panels = () if held is None else tuple(
+            HeldPanel(p.shape, tuple(p.centre), tuple(p.half_extents), float(p.yaw), tuple(p.rgb))
+            for p in held.panels)
+        if held is not None and held.model is not None:
+            # A model from a set file is shown as its bounding box (centred on the object).
+            half = tuple(float(v) / 2 for v in held.model.box[:3])
+            panels = (HeldPanel("box", (0.0, 0.0, 0.0), half, 0.0, (0.7, 0.7, 0.68)),)
+        cells, h = np.zeros((0, 2)), np.zeros(0)
+        if self.rec.state is not None and self.rec.history:
+            cells = c.region.grid(*self.config.planner.grid)
+            with threadpool_limits(1):
+                h = expected_entropy(self.rec.state, self.rec.history[-1].viewpoint, cells,
+                                     self.pmaps, self.config.filter, self.config.planner)
+        return InHandScene("" if held is None else held.name, panels, T_object, T_hand,
+                           look_at(np.asarray(c.eye_m, float), p_object), float(c.fov_deg),
+                           np.asarray(cells, float), np.asarray(h, float))
 
     def ground_truth(self) -> str:
         return self.names[self.true_index]
@@ -194,6 +260,7 @@ class RecognitionEpisode:
                 "log_weights": st.log_weights.tolist(), "t": st.t},
             "history": self.history()["iterations"],
             "rng": self._rng.bit_generator.state,
+            "knn_views": [np.asarray(z, float).tolist() for z in self._views],
         }
 
     def restore_scene(self, state: dict[str, Any]) -> None:
@@ -206,6 +273,7 @@ class RecognitionEpisode:
                                       np.asarray(h["probabilities"], float), float(h["entropy"]))
                             for h in state["history"]]
         self._rng.bit_generator.state = state["rng"]
+        self._views = [np.asarray(z, float) for z in state.get("knn_views") or []]
 
     def stop(self) -> None:
         self._stopped = True

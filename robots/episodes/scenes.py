@@ -14,18 +14,28 @@ DEFAULT_OBJECT_SET = "cups"
 
 
 def parse_object_scene(scene: str | None) -> tuple[str, str | None]:
-    """A recognition scene: "cups" -> ("cups", None); "cups:cup-plain" -> ("cups", "cup-plain").
-    ValueError for an unknown object set or an object not in it."""
+    """A recognition scene: "cups" -> ("cups", None); "cups:cup-plain" -> ("cups", "cup-plain");
+    an object-set file (`nudge.object-set/1`, a path ending in .json), optionally with the
+    held object: "my/set.json:part-7" -> ("my/set.json", "part-7"). A file is read and
+    checked in full (fields, model files, names). ValueError for an unknown object set, a bad
+    set file (one line naming the field) or an object not in the set."""
     from robots.recognition_objects import SETS, object_set
 
     s = (scene or DEFAULT_OBJECT_SET).strip()
-    set_name, _, obj = s.partition(":")
-    if set_name not in SETS:
-        raise ValueError(f"unknown object set {set_name!r} (choose from {', '.join(SETS)})")
-    if obj:
-        names = [o.name for o in object_set(set_name)]
-        if obj not in names:
-            raise ValueError(f"no object {obj!r} in the {set_name} set ({', '.join(names)})")
+    low = s.lower()
+    if low.endswith(".json"):
+        set_name, obj = s, ""
+    elif ".json:" in low:
+        cut = low.rindex(".json:") + len(".json")
+        set_name, obj = s[:cut], s[cut + 1:]
+    else:
+        set_name, _, obj = s.partition(":")
+        if set_name not in SETS:
+            raise ValueError(f"unknown object set {set_name!r} (choose from {', '.join(SETS)}, "
+                             "or a set file: nudge.object-set/1, .json)")
+    names = [o.name for o in object_set(set_name)] if obj or set_name not in SETS else []
+    if obj and obj not in names:
+        raise ValueError(f"no object {obj!r} in the {set_name} set ({', '.join(names)})")
     return set_name, (obj or None)
 
 

@@ -93,3 +93,29 @@ def test_keyframe_feature_is_small_and_changes_with_the_view() -> None:
     other = img.copy()
     other[16:40, 20:40] = (30, 200, 30)
     assert np.linalg.norm(keyframe_feature(other) - k1) > np.linalg.norm(keyframe_feature(img2) - k1)
+
+
+def test_bosch_phog_votes_with_canny_edge_pixels_over_21_cells() -> None:
+    # A square, plain or under gentle horizontal shading (a ramp too weak for Canny): edge
+    # votes see the same outline either way, every-pixel votes see the shading too.
+    mask = np.zeros((96, 96), bool)
+    mask[24:72, 24:72] = True
+    plain = np.where(mask, 60.0, 30.0).astype(np.float32)
+    shaded = plain + np.linspace(-20.0, 20.0, 96, dtype=np.float32)[None, :] * 1.2
+    cfg = FeatureConfig(phog_levels=3, phog_edges="canny")
+    assert cfg.phog_size == 20 * 21
+    c0, c1 = (phog(g, mask, 3, 20, "canny") for g in (plain, shaded))
+    s0, s1 = (phog(g, mask, 3, 20, "sobel") for g in (plain, shaded))
+    assert c0.shape == s0.shape == (420,)
+    np.testing.assert_allclose([c0.sum(), s1.sum()], 1.0)
+
+    def coarse(h: np.ndarray) -> np.ndarray:
+        # pairs of bins centred on 0, 18, ..., 162 degrees: the outline's 0 and 90 degrees sit
+        # on bin edges, where the shading's slight tilt moves votes to the neighbouring bin
+        return np.roll(h.reshape(-1, 20), 1, axis=1).reshape(-1, 10, 2).sum(axis=2)
+
+    d_canny = np.abs(coarse(c1) - coarse(c0)).sum()
+    d_sobel = np.abs(coarse(s1) - coarse(s0)).sum()
+    assert d_sobel > 0.1 and d_sobel > 4 * d_canny
+    with pytest.raises(ValueError, match="phog_edges"):
+        FeatureConfig(phog_edges="prewitt")

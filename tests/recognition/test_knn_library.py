@@ -84,12 +84,14 @@ def test_sigma_falls_back_on_keyframe_leave_one_out_distances() -> None:
     assert loo.shape == (12,)
     np.testing.assert_allclose(loo[1:-1], np.linalg.norm(a - b), rtol=1e-6)
     # No held-out views: the sigma comes from the leave-one-out distances, not the default.
-    assert lib.calibrated_sigma() == pytest.approx(2.0 * np.median(loo))
+    assert lib.calibrated_sigma(scale=2.0) == pytest.approx(2.0 * np.median(loo))
     # Enough held-out views: they alone decide.
     ho_vp = np.stack([np.full(30, 60.0), rng.uniform(150, 250, 30)], axis=1)
     exp, _ = lib.maps().lookup(np.zeros(30, int), ho_vp)
     ho = exp + 0.05 * np.eye(d, dtype=np.float32)[2]
     lib.add("alt", vp, feats, ho_vp, ho)
-    assert lib.calibrated_sigma() == pytest.approx(2.0 * 0.05, rel=1e-4)
-    assert lib.calibrated_sigma(min_heldout=31) == pytest.approx(
+    assert lib.calibrated_sigma(scale=2.0) == pytest.approx(2.0 * 0.05, rel=1e-4)
+    # the default scale is the one chosen on the training set (tins): 1.5
+    assert lib.calibrated_sigma() == pytest.approx(1.5 * 0.05, rel=1e-4)
+    assert lib.calibrated_sigma(scale=2.0, min_heldout=31) == pytest.approx(
         2.0 * np.median(np.r_[np.full(30, 0.05), loo]), rel=1e-4)

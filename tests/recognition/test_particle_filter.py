@@ -205,13 +205,17 @@ def test_log_likelihood_equals_the_plain_distance_formula() -> None:
     np.testing.assert_array_equal(inside, ref_inside)
     np.testing.assert_allclose(ll, ref, rtol=1e-5, atol=1e-5)
     assert ref_inside.any() and not ref_inside.all() and np.ptp(ll) > 1.0
-    # A per-cell scale s divides the distance (and the cap stays outside_sigmas * sigma).
+    # A per-cell scale s divides the distance and adds its normaliser D log s; the cap on
+    # the cost of one view stays outside_sigmas^2 / 2.
     scale = rng.uniform(0.5, 2.0, maps.learned.shape).astype(np.float32)
     scaled = ViewMaps(GRID, maps.features, maps.learned, scale)
-    ll_s, _ = pf.log_likelihood(z, objects, vp, scaled, config)
-    s = scale[objects, i, j].astype(np.float64)
-    ref_s = -0.5 * np.where(ref_inside, np.minimum(d2 / s**2, (4.0 * 0.3) ** 2), (4.0 * 0.3) ** 2) / 0.3**2
-    np.testing.assert_allclose(ll_s, ref_s, rtol=1e-5, atol=1e-5)
+    for dims in (0.0, 3.0):
+        cfg = pf.FilterConfig(sigma=0.3, outside_sigmas=4.0, scale_dims=dims)
+        ll_s, _ = pf.log_likelihood(z, objects, vp, scaled, cfg)
+        s = scale[objects, i, j].astype(np.float64)
+        cost = 0.5 * d2 / (s * 0.3) ** 2 + dims * np.log(s)
+        ref_s = -np.where(ref_inside, np.minimum(cost, 0.5 * 4.0**2), 0.5 * 4.0**2)
+        np.testing.assert_allclose(ll_s, ref_s, rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("case", ["plain", "dead-object", "no-floor", "absent-object"])
