@@ -39,6 +39,14 @@ Deviations from the paper, each switchable in `TrackerConfig`:
   the same surface-and-colour test accepts it (moved if displaced > 3 cm). Key points fail
   when an object turns its print to a grazing angle; the surface still shows where it is.
   On `nudge bench pipeline` (15 scenes) this cut part losses from 4.5% to 3.8% per step.
+- Plain objects (`surface_fit`, `core.parts.surface_fit`): a part no rule above found is
+  found by registering, by point-to-plane ICP, the surface segment it was on (else its own
+  kept surface) on the current cloud, from where it was, where nearby fits went and where
+  nearby segments of its colour are; accepted by the key point fit's inlier rule on its
+  surface points (landing on a current point of their colour) unless a distinct
+  registration explains nearly as many. With it a part needs no key points to be born, and
+  the surface check of key point fits counts colours too (on a plain object the few key
+  points sit on its outline, where a fit can carry a part onto the neighbour it touches).
 
 Everything here is arrays in, arrays out: views with images, depth, intrinsics and poses.
 """
@@ -57,6 +65,8 @@ from core.parts.cloud import Cloud, View, fuse
 from core.parts.keypoints import Keypoints, detect, match
 from core.parts.ransac import RigidFit, fit_rigid, ransac_rigid, rotation_degrees
 from core.parts.segments import SegmentConfig, segment
+from core.parts.surface_fit import SurfaceFitConfig, Target, fit_surface, yaw_starts
+from core.parts.surface_fit import inliers as surface_inliers
 
 _NO_SURFACE = (np.zeros((0, 3)), np.zeros((0, 3), np.uint8))
 
@@ -111,6 +121,18 @@ class TrackerConfig:
             where it was: at least `still_share` of its points have a current point within
             `still_distance` whose colour differs by at most `still_colour` (mean absolute
             RGB difference, 0-255); else it is looked for where nearby fits say it went.
+        surface_fit: the geometric fallback for plain objects (`core.parts.surface_fit`): a
+            part no other rule found is found by registering, by point-to-plane ICP, the
+            surface segment it was on at the previous observation (else its own kept
+            surface) on the current cloud, started from where nearby fits and nearby
+            segments of its colour say it went, turned by 0 and +-`surface_fit_yaw` degrees;
+            accepted as a key point fit is (at least max(`min_inliers`,
+            `surface_fit_fraction` of its points) land on a current point of their colour,
+            within `inlier_threshold` and `still_colour`), unless a distinct registration
+            explains nearly as many. A new part then needs no key points
+            (`min_part_keypoints` applies only without the fallback), and `surface_check`
+            counts only points that land on a current point of their colour.
+        surface_fit_fraction, surface_fit_yaw: see `surface_fit`.
     """
 
     radius: float = 0.06
@@ -141,6 +163,9 @@ class TrackerConfig:
     still_distance: float = 0.006
     still_share: float = 0.8
     still_colour: float = 40.0
+    surface_fit: bool = True
+    surface_fit_fraction: float = 0.6
+    surface_fit_yaw: float = 25.0
 
     def __post_init__(self) -> None:
         if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
@@ -153,6 +178,9 @@ class TrackerConfig:
             raise ValueError("RANSAC needs >= 1 iteration and >= 3 inliers")
         if self.model_steps < 1:
             raise ValueError("model_steps must be >= 1")
+        if not 0 < self.surface_fit_fraction <= 1 or not 0 <= self.surface_fit_yaw < 90:
+            raise ValueError("surface_fit_fraction must be in (0, 1] and surface_fit_yaw in "
+                             "[0, 90) degrees")
 
     def to_dict(self) -> dict[str, Any]:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "segments"}
@@ -162,6 +190,9 @@ class TrackerConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrackerConfig:
         d = dict(d)
+        if "surface_fit" not in d:
+            # settings saved before the geometric fallback existed: as they tracked then
+            d["surface_fit"] = False
         seg = d.pop("segments", {})
         return cls(**d, segments=None if seg is None else SegmentConfig(**seg))
 
@@ -326,6 +357,8 @@ class PartTracker:
             self._still_parts(cloud, confirmed, observed, disp)
             if rng is not None:
                 self._surface_refind(cloud, confirmed, observed, disp, moves)
+        if cfg.surface_fit and n_old and rng is not None and np.any(~confirmed):
+            self._surface_fits(cloud, seg, confirmed, prev_segment, observed, disp, moves)
         if self.config.carry_lost and cfg.segments is not None and moves:
             confirmed |= self._carry_lost(confirmed, prev_segment, moves, unfound)
         self._prev_kps, self._prev_kp_seg = kps, kp_seg
@@ -562,6 +595,98 @@ class PartTracker:
                 confirmed[i] = True
                 break
 
+    def _surface_fit_config(self) -> SurfaceFitConfig:
+        cfg = self.config
+        return SurfaceFitConfig(threshold=cfg.inlier_threshold, colour=cfg.still_colour,
+                                min_inliers=cfg.min_inliers,
+                                inlier_fraction=cfg.surface_fit_fraction)
+
+    def _surface_fits(self, cloud: Cloud, seg: np.ndarray, confirmed: np.ndarray,
+                      prev_segment: np.ndarray, observed: np.ndarray, disp: np.ndarray,
+                      moves: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
+        """The geometric fallback (`surface_fit`): parts no other rule found, by registering
+        a kept surface on the current cloud (`core.parts.surface_fit.fit_surface`).
+
+        First per surface segment of the previous observation that carried unfound parts
+        found then: all of that segment's points (a face or a whole plain object gives ICP
+        more shape to hold on to than one part's ball); an accepted fit moves each of them.
+        Then the parts still unfound are looked for where these fits say
+        (`_surface_refind`), and last each by its own kept surface. Starting guesses: where it
+        was; the motion of every fit found now within `search_radius`; and the shift of the
+        centroid onto each current segment within `search_radius` whose mean colour is
+        within `still_colour` of the surface's; each turned by 0 and +-`surface_fit_yaw`
+        about the vertical through the surface's centroid. Found and displaced by more than
+        `move_threshold` (or turned, `_moved`): moved if found at the previous observation,
+        else not seen (when it moved is not known). Updates the arrays in place."""
+        cfg = self.config
+        if self._tree is None or len(cloud) == 0:
+            return
+        fcfg = self._surface_fit_config()
+        target = Target.of(cloud.points, cloud.normals, cloud.rgb, self._tree)
+        n_seg = int(seg.max()) + 1 if len(seg) else 0
+        counts = np.bincount(seg, minlength=n_seg).astype(float)
+        seg_c = np.stack([np.bincount(seg, cloud.points[:, k], n_seg) for k in range(3)], 1)
+        seg_rgb = np.stack([np.bincount(seg, cloud.rgb[:, k].astype(float), n_seg)
+                            for k in range(3)], 1)
+        big = counts >= max(cfg.min_part_points // 2, 10)
+        seg_c = seg_c / np.maximum(counts, 1)[:, None]
+        seg_rgb = seg_rgb / np.maximum(counts, 1)[:, None]
+        yaws = (0.0,) if not cfg.surface_fit_yaw > 0 else (0.0, cfg.surface_fit_yaw,
+                                                           -cfg.surface_fit_yaw)
+        recent = self.last_seen >= self.n_steps - 1
+
+        def starts(pts: np.ndarray, rgb: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+            c = pts.mean(axis=0)
+            colour = rgb.astype(float).mean(axis=0)
+            shifts = [np.zeros(3)]
+            near = (np.linalg.norm(seg_c[:, :2] - c[:2], axis=1) <= cfg.search_radius) & big
+            near &= np.abs(seg_rgb - colour).mean(axis=1) <= cfg.still_colour
+            for s in np.flatnonzero(near):
+                shifts.append(seg_c[s] - c)
+            out = yaw_starts(shifts, c, yaws)
+            for j, (R, t) in moves.items():
+                if np.linalg.norm(self.centres[j] - c) <= cfg.search_radius:
+                    out.append((R, t))
+            return out
+
+        def found(i: int, R: np.ndarray, t: np.ndarray) -> None:
+            c_new = R @ self.centres[i] + t
+            disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
+            moved = self._moved(i, disp[i], R)
+            observed[i] = (1 if recent[i] else -1) if moved else 0
+            self.last_seen[i] = self.n_steps
+            self._carry(i, R, t)
+            moves[i] = (R, t)
+            confirmed[i] = True
+
+        n_moves = len(moves)
+        prev = self.last
+        if prev is not None and cfg.segments is not None and len(prev.segments):
+            todo = np.flatnonzero(~confirmed & (prev_segment[: len(confirmed)] >= 0)
+                                  & recent[: len(confirmed)])
+            for s in np.unique(prev_segment[todo]):
+                on_s = np.flatnonzero(prev.segments == s)
+                if len(on_s) < cfg.min_part_points:
+                    continue
+                pts, rgb = prev.cloud.points[on_s], prev.cloud.rgb[on_s]
+                fit = fit_surface(pts, rgb, target, starts(pts, rgb), fcfg)
+                if fit is None:
+                    continue
+                for i in todo[prev_segment[todo] == s]:
+                    found(int(i), fit.R, fit.t)
+        if cfg.still_check and len(moves) > n_moves:
+            # The segments' fits are object motions too: a face of an object whose other
+            # faces were found is looked for where they went (a lone flat face fits its own
+            # plane in many places).
+            self._surface_refind(cloud, confirmed, observed, disp, moves)
+        for i in np.flatnonzero(~confirmed):
+            pts, rgb = self.part_surface[int(i)]
+            if len(pts) < 10:
+                continue
+            fit = fit_surface(pts, rgb, target, starts(pts, rgb), fcfg)
+            if fit is not None:
+                found(int(i), fit.R, fit.t)
+
     def _surface_agrees(self, parts: list[int] | np.ndarray, R: np.ndarray,
                         t: np.ndarray) -> bool:
         """Whether q = R p + t carries at least `surface_check` of the parts' kept surface
@@ -578,7 +703,16 @@ class PartTracker:
         pts = np.concatenate(pts) if pts else np.zeros((0, 3))
         if len(pts) < 10:
             return True
-        pts = pts[:: max(1, len(pts) // 400)]
+        step = max(1, len(pts) // 400)
+        pts = pts[::step]
+        if cfg.surface_fit and self._cloud is not None:
+            # with colours: on plain objects the few key points sit on their outlines,
+            # where a fit may carry a part onto the neighbour it touches
+            rgb = np.concatenate([self.part_surface[int(i)][1] for i in parts])[::step]
+            target = Target.of(self._cloud.points, self._cloud.normals, self._cloud.rgb,
+                               self._tree)
+            ok = surface_inliers(pts, rgb, target, R, t, self._surface_fit_config())
+            return float(np.mean(ok)) >= cfg.surface_check
         d, _ = self._tree.query(pts @ R.T + t, distance_upper_bound=cfg.inlier_threshold)
         return float(np.mean(np.isfinite(d))) >= cfg.surface_check
 
@@ -734,7 +868,8 @@ class PartTracker:
             # A part needs key points to be tracked at all; one without enough would only
             # ever be "not seen".
             s_c = int(seg[pts[0]])
-            if len(self._kp_members(kps, kp_seg, c, s_c)) < cfg.min_part_keypoints:
+            if (not cfg.surface_fit
+                    and len(self._kp_members(kps, kp_seg, c, s_c)) < cfg.min_part_keypoints):
                 continue
             new_centres.append(c)
         if not new_centres:

@@ -17,6 +17,9 @@ from robots.scene import Placement, SceneSpec
 from robots.sim import PybulletRobot
 
 CFG = RobotConfig().with_camera(width=320, height=240)
+#: the key point rules under test alone: the geometric fallback (tests/parts/test_surface_fit.py)
+#: would find the parts these tests blind
+KEY_POINTS_ONLY = TrackerConfig(surface_fit=False)
 
 
 def _views(obs) -> list[View]:
@@ -62,14 +65,17 @@ def test_fuse_drops_table_and_robot(apart_scene: PybulletRobot) -> None:
 def test_parts_cover_the_cloud_and_are_pure() -> None:
     with PybulletRobot(CFG, "cluster4", seed=2) as robot:
         obs = robot.observe()
-        # without the key point rule for new parts the grid covers the whole cloud
-        every = PartTracker(TrackerConfig(min_part_keypoints=0))
-        every.first(_views(obs))
-        covered = np.zeros(len(every.last.cloud), bool)
-        for m in every.last.members:
-            covered[m] = True
-        assert covered.mean() > 0.95
-        tracker = PartTracker()
+        # without the key point rule for new parts the grid covers the whole cloud; so it
+        # does with the geometric fallback, which tracks parts without key points
+        for cfg in (TrackerConfig(min_part_keypoints=0, surface_fit=False), TrackerConfig()):
+            every = PartTracker(cfg)
+            every.first(_views(obs))
+            covered = np.zeros(len(every.last.cloud), bool)
+            for m in every.last.members:
+                covered[m] = True
+            assert covered.mean() > 0.95
+        # the paper's rule: a part needs key points
+        tracker = PartTracker(TrackerConfig(surface_fit=False))
         res = tracker.first(_views(obs))
         assert tracker.n_parts == res.n_new > 8
         assert np.all(res.observed == -1) and np.all(tracker.born == 0)
@@ -175,7 +181,7 @@ def test_a_part_without_key_points_reads_its_movement_off_its_segment(
     robot = apart_scene
     saved = robot.save_state()
     try:
-        tracker = PartTracker()
+        tracker = PartTracker(KEY_POINTS_ONLY)
         tracker.first(_views(robot.observe()))
         _, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
                                 robot.link_object)
@@ -218,7 +224,7 @@ def test_a_part_no_fit_finds_is_found_by_its_surface(apart_scene: PybulletRobot)
     robot = apart_scene
     saved = robot.save_state()
     try:
-        cfg = TrackerConfig(segment_fit=False)
+        cfg = TrackerConfig(segment_fit=False, surface_fit=False)
         tracker = PartTracker(cfg)
         tracker.first(_views(robot.observe()))
         links, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
@@ -284,7 +290,7 @@ def test_a_part_lost_for_longer_is_found_again_anywhere(apart_scene: PybulletRob
     robot = apart_scene
     saved = robot.save_state()
     try:
-        cfg = TrackerConfig(search_radius=0.0)  # local search: within r of a part only
+        cfg = TrackerConfig(search_radius=0.0, surface_fit=False)  # local search: within r of a part only
         tracker = PartTracker(cfg)
         tracker.first(_views(robot.observe()))
         links, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
@@ -322,7 +328,7 @@ def test_growing_model_keeps_key_points_of_earlier_observations(
         apart_scene: PybulletRobot) -> None:
     """model_steps = 2: after a second observation a seen part holds the key points of both;
     the state round-trips with them."""
-    tracker = PartTracker(TrackerConfig(model_steps=2, model_fallback=False))
+    tracker = PartTracker(TrackerConfig(model_steps=2, model_fallback=False, surface_fit=False))
     tracker.first(_views(apart_scene.observe()))
     n0 = [len(k) for k in tracker.part_keypoints]
     res = tracker.step(_views(apart_scene.observe()), np.random.default_rng(0))
@@ -346,7 +352,7 @@ def test_older_key_points_find_a_part_its_latest_do_not(apart_scene: PybulletRob
     robot = apart_scene
     saved = robot.save_state()
     try:
-        tracker = PartTracker(TrackerConfig(model_steps=2, model_fallback=True,
+        tracker = PartTracker(TrackerConfig(model_steps=2, model_fallback=True, surface_fit=False,
                                             segment_fit=False, carry_lost=False,
                                             still_check=False))
         tracker.first(_views(robot.observe()))

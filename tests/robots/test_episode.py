@@ -335,7 +335,11 @@ def test_episode_on_a_protocol_only_robot() -> None:
         first = ep.reset()
         assert first.n_parts > 5
         view = ep.parts()
-        part = int(_reachable(view)[0])
+        # a part inside the cluster: its push moves an object (a part on the cluster's rim may
+        # be pushed past its object's edge and move nothing)
+        reach = _reachable(view)
+        middle = np.asarray(view.centres)[reach].mean(axis=0)
+        part = int(reach[np.argmin(np.linalg.norm(np.asarray(view.centres)[reach] - middle, axis=1))])
         out = ep.push(view.plans[part])
         assert out.action == part
         assert len(out.observed) == out.n_parts

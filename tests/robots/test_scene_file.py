@@ -127,3 +127,11 @@ def test_an_operator_move_makes_an_object_out_of_reach_acceptable() -> None:
            "operator_moves": [{"object": 1, "x": 0.55, "y": 0.2, "yaw": 0.0}]}
     spec = parse_scene(doc)
     assert spec.operator_moves[0].index == 1
+
+
+def test_two_copies_of_one_model_get_prints_of_their_own() -> None:
+    spec = parse_scene({"format": "nudge.scene/1", "name": "two",
+                        "objects": [{"urdf": "jenga/jenga.urdf", "x": 0.50, "y": 0.10},
+                                    {"urdf": "jenga/jenga.urdf", "x": 0.60, "y": -0.10}]})
+    a, b = spec.objects
+    assert a.model == b.model and a.name != b.name  # the seeded print is drawn from the name
