@@ -137,8 +137,9 @@ def _placement(o: Any, where: str, base_dir: Path | None, placed: bool) -> Place
             texture = str(resolve_model(texture, base_dir))
         except FileNotFoundError:
             raise SceneFileError(f"{where}.texture: no such image {texture!r}") from None
-    # one name per placement: two copies of a model get prints (and texture slots) of their own
-    name = f"{path.stem}-{hashlib.sha1(f'{path}#{where}'.encode()).hexdigest()[:6]}"
+    # one name per placement, from the file's own words (not where the file lies, so the same
+    # scene gets the same prints on any machine): two copies of a model get prints of their own
+    name = f"{path.stem}-{hashlib.sha1(f'{ref}#{where}'.encode()).hexdigest()[:6]}"
     model = Model(kind, str(path), scale, texture, mass)
     try:
         from robots.model_bounds import model_box
