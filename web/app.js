@@ -77,6 +77,7 @@ async function api(method, path, body, query) {
     const msg = data && data.detail ? data.detail : `${res.status}`;
     const err = new Error(`${method} ${path}: ${res.status} ${typeof msg === "string" ? msg : JSON.stringify(msg)}`);
     err.status = res.status;
+    err.detail = typeof msg === "string" ? msg : JSON.stringify(msg);
     throw err;
   }
   return data;
@@ -130,7 +131,7 @@ function watch(sessionId) {
   Object.assign(state, {
     sessionId, session: null, proposal: null, selection: [], paint: undefined, labels: {}, undo: null,
     redo: null, objectLabel: null, parts: [], steps: [], objects: null, recognition: null, at: null,
-    past: null, pair: null, audit: [], mapPos: [],
+    past: null, pair: null, audit: [], mapPos: [], noProposal: null,
   });
   document.body.classList.remove("labelling", "past");
   const url = new URL(location.href);
@@ -163,7 +164,14 @@ function watch(sessionId) {
         renderProposal();
       }
     },
-    (err) => state.sessionId === sessionId && showError(err),
+    (err) => {
+      if (state.sessionId !== sessionId) return;
+      if (err.status === 409) {
+        // nothing to propose is a state, not an error: recognised, no reachable part, ...
+        state.noProposal = err.detail;
+        renderProposal();
+      } else showError(err);
+    },
   );
 }
 
@@ -208,7 +216,9 @@ function onEvent(msg) {
       break;
     case "proposal":
       state.proposal = msg.proposal;
+      if (msg.proposal) state.noProposal = null;
       renderProposal();
+      if (!msg.proposal) refreshProposal(); // ask why there is none (a 409 says)
       break;
     case "selection":
       if (msg.parts) selectParts(msg.parts, false);
@@ -315,7 +325,8 @@ function renderProposal() {
   $("proposal-status").className = `badge ${p ? p.status : ""}`;
   renderMap();
   if (!p) {
-    body.textContent = state.session && state.session.status === "thinking" ? "thinking..." : "no proposal";
+    body.textContent = state.session && state.session.status === "thinking" ? "thinking..."
+      : state.noProposal ? state.noProposal : "no proposal";
     return;
   }
   const se = (c) => (typeof c.gain_se === "number" ? ` &plusmn; ${c.gain_se.toFixed(3)}` : "");
@@ -359,10 +370,15 @@ async function refreshProposal() {
     const p = await api("GET", `/api/sessions/${sid}/proposal`);
     if (sid === state.sessionId) {
       state.proposal = p;
+      state.noProposal = null;
       renderProposal();
     }
-  } catch {
-    // no proposal now (the error of the act that was refused stays on screen)
+  } catch (err) {
+    // no proposal now (the error of the act that was refused stays on screen); a 409 says why
+    if (sid === state.sessionId && err.status === 409) {
+      state.noProposal = err.detail;
+      renderProposal();
+    }
   }
 }
 

@@ -441,3 +441,17 @@ def test_a_new_session_on_an_uploaded_scene_from_the_page(server: Server, browse
     new = next(s for s in server.get("/api/sessions") if s["id"] not in before)
     assert new["scene"] == "duck-and-mug" and new["kind"] == "segmentation"
     assert not errors, errors
+
+
+def test_a_finished_recognition_says_why_in_the_proposal_card_not_as_an_error(server: Server, browser) -> None:
+    sid = session_with_steps(server, 1, kind="recognition", seed=2)
+    r = httpx.get(f"{server.base}/api/sessions/{sid}/proposal", timeout=60)
+    assert r.status_code == 409 and "recognised" in r.json()["detail"]  # this seed is done at once
+    page = browser.new_page(viewport={"width": 1500, "height": 950})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(server.url(sid))
+    page.wait_for_function("document.querySelector('#proposal-body').innerText.includes('recognised')",
+                           timeout=30_000)
+    assert page.locator("#error").inner_text().strip() == ""
+    assert not errors, errors
