@@ -276,9 +276,11 @@ def test_replay_focus_is_not_overwritten_by_live_events(make_client) -> None:
                         headers=AUTH)
         assert r.status_code == 200, r.text
     assert client.put("/api/viewer", json={"session_id": sid, "at": 0}).status_code == 200
-    assert wait_for(lambda: viewer._drawn is not None and viewer._drawn.at == 0)
+    # the drawing thread sets what it draws first, then its layers and the status line
+    assert wait_for(lambda: viewer._drawn is not None and viewer._drawn.at == 0
+                    and "step 0 of 2 (replay)" in (viewer._keys.get("status") or ""))
     replay = viewer._drawn
-    assert replay.has_belief and "step 0 of 2 (replay)" in viewer._keys["status"]
+    assert replay.has_belief
     # the push made from step 0 is drawn from its stored plan
     steps = client.get(f"/api/sessions/{sid}/log").json()["steps"]
     assert replay.made is not None and replay.made[0] == steps[0]["action"]
@@ -294,8 +296,8 @@ def test_replay_focus_is_not_overwritten_by_live_events(make_client) -> None:
         assert viewer._latest.at == 0
     # live again
     assert client.put("/api/viewer", json={"session_id": sid}).status_code == 200
-    assert wait_for(lambda: viewer._drawn.at is None and viewer._drawn.n_steps == 3)
-    assert "replay" not in (viewer._keys.get("status") or "")
+    assert wait_for(lambda: viewer._drawn.at is None and viewer._drawn.n_steps == 3
+                    and "replay" not in (viewer._keys.get("status") or ""))
 
 
 def test_recognition_view_draws_a_sphere_per_object_and_the_entropy_raster(make_client) -> None:
@@ -337,7 +339,7 @@ def test_sim_arm_follows_the_robot_after_a_push(make_client) -> None:
     names, before, base = viewer._drawn.arm
     assert len(names) == 7 and names[0] == "lbr_iiwa_joint_1"
     np.testing.assert_allclose([viewer.arm_joints()[n] for n in names], before)
-    assert viewer._drawn.table is not None and "/table" in viewer._nodes
+    assert viewer._drawn.table is not None and wait_for(lambda: "/table" in viewer._nodes)
     assert viewer._drawn.cameras is not None and len(viewer._drawn.cameras) >= 3
     r = client.post(f"/api/sessions/{sid}/proposal/approve", json={"proposal_id": p["proposal_id"]},
                     headers=AUTH)
