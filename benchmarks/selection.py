@@ -47,7 +47,7 @@ import numpy as np
 from tqdm import tqdm
 
 from benchmarks.report import curve, plot_curves, summary
-from benchmarks.worlds import make_world
+from benchmarks.worlds import calibration_posteriors, make_world
 from core.segmentation.api import quality
 from core.segmentation.gibbs import GibbsConfig, Posterior, sample_posterior
 from core.segmentation.interaction_log import InteractionLog
@@ -81,23 +81,9 @@ def _calibrate(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.SeedSe
     the rates given the canonicalised counts averaged over samples, averaged over scenes).
     The same scenes and streams as `benchmarks.worlds.calibrate_rates`."""
     means, modes = [], []
-    for ss in seed_seq.spawn(n_scenes):
-        world_ss, rng_ss = ss.spawn(2)
-        rng = np.random.default_rng(rng_ss)
-        world = make_world(kind, "cluster4", world_ss, pushes)
-        try:
-            for _ in range(pushes):
-                cand = world.candidates()
-                if len(cand) == 0:
-                    break  # every object pushed out of reach
-                world.push(random_push(cand, rng))
-            post = sample_posterior(world.log(), GibbsConfig(n_samples=400), rng)
-            means.append(post.map_rates().as_array())
-            modes.append(_mode_rates(post))
-        finally:
-            world.close()
-        if progress is not None:
-            progress.update(1)
+    for post in calibration_posteriors(kind, n_scenes, pushes, seed_seq, progress):
+        means.append(post.map_rates().as_array())
+        modes.append(_mode_rates(post))
     return Rates(*map(float, np.mean(means, axis=0))), Rates(*map(float, np.mean(modes, axis=0)))
 
 

@@ -10,6 +10,7 @@ is logged), and save and restore its state so that two policies can start from t
 from __future__ import annotations
 
 import copy
+from collections.abc import Iterator
 from typing import Any, Protocol
 
 import numpy as np
@@ -121,11 +122,10 @@ def make_world(kind: str, layout: str, seed_seq: np.random.SeedSequence, horizon
     raise ValueError(f"unknown world {kind!r}: use synthetic or sim")
 
 
-def calibrate_rates(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.SeedSequence,
-                    progress: Any = None) -> Rates:
-    """MAP rates from earlier data (Sec. IV-C): `n_scenes` cluster4 scenes with random pushes,
-    each sample's rates canonicalised (the m <-> 1 - m symmetry), averaged over scenes."""
-    found = []
+def calibration_posteriors(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.SeedSequence,
+                           progress: Any = None) -> Iterator[Posterior]:
+    """The earlier data of Sec. IV-C: for each of `n_scenes` cluster4 scenes pushed `pushes`
+    times at random, the posterior (400 samples) of its log."""
     for ss in seed_seq.spawn(n_scenes):
         world_ss, rng_ss = ss.spawn(2)
         rng = np.random.default_rng(rng_ss)
@@ -136,12 +136,19 @@ def calibrate_rates(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.S
                 if len(cand) == 0:
                     break  # every object pushed out of reach
                 world.push(random_push(cand, rng))
-            post = sample_posterior(world.log(), GibbsConfig(n_samples=400), rng)
-            found.append(post.map_rates().as_array())
+            yield sample_posterior(world.log(), GibbsConfig(n_samples=400), rng)
         finally:
             world.close()
         if progress is not None:
             progress.update(1)
+
+
+def calibrate_rates(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.SeedSequence,
+                    progress: Any = None) -> Rates:
+    """MAP rates from earlier data (Sec. IV-C, `calibration_posteriors`), each sample's rates
+    canonicalised (the m <-> 1 - m symmetry), averaged over scenes."""
+    found = [post.map_rates().as_array()
+             for post in calibration_posteriors(kind, n_scenes, pushes, seed_seq, progress)]
     return Rates(*map(float, np.mean(found, axis=0)))
 
 

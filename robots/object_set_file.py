@@ -40,7 +40,7 @@ import numpy as np
 from core.recognition.library import check_name
 from robots.recognition_objects import ObjectSpec, Panel
 from robots.scene import Model
-from robots.scene_file import resolve_model
+from robots.scene_file import model_file, resolve_model
 
 FORMAT = "nudge.object-set/1"
 #: the largest extent (metres) of a held model: the head camera sees about 0.18 m at the object
@@ -134,15 +134,7 @@ def _model(o: dict[str, Any], where: str, base_dir: Path | None, h: Any) -> Mode
     ref = o[kind]
     if not isinstance(ref, str) or not ref:
         raise ObjectSetError(f"{where}.{kind} must be a file name")
-    try:
-        path = resolve_model(ref, base_dir)
-    except FileNotFoundError:
-        raise ObjectSetError(f"{where}.{kind}: no such file {ref!r} (looked beside the set file "
-                             "and in pybullet_data)") from None
-    if kind == "mesh" and path.suffix.lower() not in (".obj", ".stl"):
-        raise ObjectSetError(f"{where}.mesh must be an OBJ or STL file, got {path.name}")
-    if kind == "urdf" and path.suffix.lower() != ".urdf":
-        raise ObjectSetError(f"{where}.urdf must be a .urdf file, got {path.name}")
+    path = model_file(ref, kind, where, base_dir, ObjectSetError, "set file")
     scale = o.get("scale", 1.0)
     if isinstance(scale, bool) or not isinstance(scale, int | float) or not 1e-4 <= scale <= 100:
         raise ObjectSetError(f"{where}.scale must be a number in 0.0001..100")

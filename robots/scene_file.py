@@ -77,6 +77,22 @@ def resolve_model(ref: str, base_dir: Path | None) -> Path:
     raise FileNotFoundError(ref)
 
 
+def model_file(ref: str, kind: str, where: str, base_dir: Path | None,
+               error: type[ValueError], beside: str) -> Path:
+    """The file of a `urdf` or `mesh` entry (`resolve_model`), of the right type; `error`
+    (naming the field `where`.`kind`) otherwise. `beside`: what the file was looked beside."""
+    try:
+        path = resolve_model(ref, base_dir)
+    except FileNotFoundError:
+        raise error(f"{where}.{kind}: no such file {ref!r} (looked beside the {beside} and in "
+                    "pybullet_data)") from None
+    if kind == "mesh" and path.suffix.lower() not in (".obj", ".stl"):
+        raise error(f"{where}.mesh must be an OBJ or STL file, got {path.name}")
+    if kind == "urdf" and path.suffix.lower() != ".urdf":
+        raise error(f"{where}.urdf must be a .urdf file, got {path.name}")
+    return path
+
+
 def _number(obj: dict[str, Any], key: str, where: str, default: float | None = None,
             lo: float = -np.inf, hi: float = np.inf) -> float:
     v = obj.get(key, default)
@@ -116,15 +132,7 @@ def _placement(o: Any, where: str, base_dir: Path | None, placed: bool) -> Place
         except ValueError as exc:
             raise SceneFileError(f"{where}.catalogue: {exc}") from None
         return Placement(ref, x, y, yaw)
-    try:
-        path = resolve_model(ref, base_dir)
-    except FileNotFoundError:
-        raise SceneFileError(f"{where}.{kind}: no such file {ref!r} (looked beside the scene "
-                             "file and in pybullet_data)") from None
-    if kind == "mesh" and path.suffix.lower() not in (".obj", ".stl"):
-        raise SceneFileError(f"{where}.mesh must be an OBJ or STL file, got {path.name}")
-    if kind == "urdf" and path.suffix.lower() != ".urdf":
-        raise SceneFileError(f"{where}.urdf must be a .urdf file, got {path.name}")
+    path = model_file(ref, kind, where, base_dir, SceneFileError, "scene file")
     scale = _number(o, "scale", where, 1.0, 1e-4, 100.0)
     mass = _number(o, "mass", where, 0.2, 1e-3, 50.0) if kind == "mesh" else 0.0
     if kind == "urdf" and "mass" in o:

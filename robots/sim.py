@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 import pybullet as pb
-import pybullet_data
 
+from robots.arm_model import iiwa_rod_urdf
 from robots.catalogue import ObjectSpec, texture, write_assets
 from robots.config import RobotConfig, ViewPose, WorkspaceConfig
 from robots.protocol import Observation, PushResult, RGBDFrame, RobotState
@@ -62,39 +62,6 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     T[:3, :3] = np.c_[x, y, z]
     T[:3, 3] = eye
     return T
-
-
-def _robot_urdf(folder: Path, rod_length: float, rod_radius: float) -> Path:
-    """The iiwa URDF of pybullet_data with a rod, a rod-tip frame and a camera body added."""
-    src_dir = Path(pybullet_data.getDataPath()) / "kuka_iiwa"
-    text = (src_dir / "model.urdf").read_text()
-    text = text.replace('filename="meshes/', f'filename="{src_dir}/meshes/')
-    extra = f"""
-  <joint name="rod_joint" type="fixed">
-    <parent link="lbr_iiwa_link_7"/><child link="rod"/>
-    <origin rpy="0 0 0" xyz="0 0 {0.045 + rod_length / 2:.4f}"/>
-  </joint>
-  <link name="rod">
-    <inertial><origin xyz="0 0 0"/><mass value="0.1"/>
-      <inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-5"/></inertial>
-    <visual><geometry><cylinder length="{rod_length}" radius="{rod_radius}"/></geometry>
-      <material name="rod"><color rgba="0.2 0.2 0.2 1"/></material></visual>
-    <collision><geometry><cylinder length="{rod_length}" radius="{rod_radius}"/></geometry>
-    </collision>
-  </link>
-  <joint name="tip_joint" type="fixed">
-    <parent link="rod"/><child link="rod_tip"/>
-    <origin rpy="0 0 0" xyz="0 0 {rod_length / 2:.4f}"/>
-  </joint>
-  <link name="rod_tip">
-    <inertial><origin xyz="0 0 0"/><mass value="0.001"/>
-      <inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/></inertial>
-  </link>
-</robot>"""
-    text = text.replace("</robot>", extra)
-    out = folder / "iiwa_rod.urdf"
-    out.write_text(text)
-    return out
 
 
 class PybulletRobot:
@@ -146,7 +113,7 @@ class PybulletRobot:
             0, col, vis, [(tx[0] + tx[1]) / 2, (ty[0] + ty[1]) / 2, cfg.table_height - 0.02],
             physicsClientId=c)
         pb.changeDynamics(self._table, -1, lateralFriction=0.5, physicsClientId=c)
-        urdf = _robot_urdf(self._assets, cfg.rod_length, cfg.rod_radius)
+        urdf = iiwa_rod_urdf(self._assets, cfg.rod_length, cfg.rod_radius)
         self._arm = pb.loadURDF(str(urdf), [0, 0, cfg.table_height], useFixedBase=True,
                                 flags=pb.URDF_USE_SELF_COLLISION * 0, physicsClientId=c)
         self._joints = list(range(7))

@@ -835,12 +835,12 @@ class Viewer:
 
             from viser.extras import ViserUrdf
 
-            from robots.arm_model import display_urdf
+            from robots.arm_model import iiwa_rod_urdf
             from robots.config import RobotConfig
 
             cfg = RobotConfig()
             self._arm_dir = tempfile.TemporaryDirectory(prefix="nudge-view-")
-            path = display_urdf(Path(self._arm_dir.name), cfg.rod_length, cfg.rod_radius)
+            path = iiwa_rod_urdf(Path(self._arm_dir.name), cfg.rod_length, cfg.rod_radius)
             self._arm_root = self.server.scene.add_frame("/arm", show_axes=False)
             self._arm = ViserUrdf(self.server, path, root_node_name="/arm",
                                   mesh_color_override=(190, 196, 206))

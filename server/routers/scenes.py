@@ -15,6 +15,16 @@ from server.sessions.audit import ACTOR
 router = APIRouter(prefix="/api/scenes", tags=["scenes"])
 
 
+async def _upload(manager: Any, kind: str, record: dict[str, Any]) -> dict:
+    try:
+        json.dumps(record, allow_nan=False)
+    except ValueError:
+        raise Refused(422, f"the {kind.replace('-', ' ')} holds NaN or infinity") from None
+    out = await manager.add_upload(kind, record)
+    out["uploaded_by"] = ACTOR.get()
+    return out
+
+
 @router.get("", response_model=list[SceneOut])
 async def list_scenes(manager: ManagerDep) -> list[dict]:
     """Every scene a segmentation session can be made on (`POST /api/sessions {"scene"}`)."""
@@ -29,13 +39,7 @@ async def upload_scene(
     """Keep a scene file under its `name` for new sessions. It is checked in full now (the
     objects, the model files in pybullet_data or on the server, overlaps, reach): a bad file
     is 422 with the field at fault, a name taken 409, and nothing is kept."""
-    try:
-        json.dumps(scene, allow_nan=False)
-    except ValueError:
-        raise Refused(422, "the scene holds NaN or infinity") from None
-    out = await manager.add_scene(scene)
-    out["uploaded_by"] = ACTOR.get()
-    return out
+    return await _upload(manager, "scene", scene)
 
 
 sets_router = APIRouter(prefix="/api/object-sets", tags=["scenes"])
@@ -57,10 +61,4 @@ async def upload_object_set(
     (fields, model files, names): 422 with the field at fault, 409 for a name taken. Its
     library is taught when the first session on it starts (minutes; the session shows
     "starting"), then cached by the set's content hash."""
-    try:
-        json.dumps(objects, allow_nan=False)
-    except ValueError:
-        raise Refused(422, "the object set holds NaN or infinity") from None
-    out = await manager.add_object_set(objects)
-    out["uploaded_by"] = ACTOR.get()
-    return out
+    return await _upload(manager, "object-set", objects)

@@ -191,49 +191,35 @@ class SessionManager:
             path.write_text(json.dumps(record))
         return str(path) + rest
 
-    async def add_scene(self, record: dict[str, Any]) -> dict[str, Any]:
-        """POST /api/scenes: check an uploaded scene file in full (422 naming the field at
-        fault; 409 for a name taken), keep it, and answer its listing entry."""
-        from robots.scene import SCENES
-        from robots.scene_file import SceneFileError, parse_scene
-
-        name = record.get("name") if isinstance(record, dict) else None
-        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", name) or name.endswith(".json"):
-            raise Refused(422, "name must be 1..64 letters, digits, '.', '_' or '-' (not ending in .json)")
-        if name in SCENES or name in self.uploaded_scenes:
-            raise Refused(409, f"a scene named {name!r} exists")
-        try:
-            spec = await asyncio.to_thread(parse_scene, record, None)
-        except SceneFileError as exc:
-            raise Refused(422, str(exc)) from None
-        try:
-            await asyncio.to_thread(self.store.add_scene, name, record)
-        except ValueError as exc:
-            raise Refused(409, str(exc)) from None
-        self.uploaded_scenes[name] = record
-        return {"name": name, "source": "uploaded", "objects": len(spec.objects)}
-
-    async def add_object_set(self, record: dict[str, Any]) -> dict[str, Any]:
-        """POST /api/object-sets: check an uploaded object set in full (422 naming the field;
-        409 for a name taken), keep it, answer its listing entry. Its library is taught when
-        the first recognition session on it starts (cached by the set's content hash)."""
-        from robots.object_set_file import ObjectSetError, parse_object_set
+    async def add_upload(self, kind: str, record: dict[str, Any]) -> dict[str, Any]:
+        """POST /api/scenes (kind "scene") or /api/object-sets (kind "object-set"): check an
+        uploaded scene file or object set in full (422 naming the field at fault; 409 for a
+        name taken), keep it, and answer its listing entry. An object set's library is taught
+        when the first recognition session on it starts (cached by the set's content hash)."""
+        from robots.object_set_file import parse_object_set
         from robots.recognition_objects import SETS
+        from robots.scene import SCENES
+        from robots.scene_file import parse_scene
 
+        scene = kind == "scene"
+        built_in, uploaded = (SCENES, self.uploaded_scenes) if scene else (SETS, self.uploaded_sets)
+        what = "a scene" if scene else "an object set"
         name = record.get("name") if isinstance(record, dict) else None
         if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", name) or name.endswith(".json"):
             raise Refused(422, "name must be 1..64 letters, digits, '.', '_' or '-' (not ending in .json)")
-        if name in SETS or name in self.uploaded_sets:
-            raise Refused(409, f"an object set named {name!r} exists")
+        if name in built_in or name in uploaded:
+            raise Refused(409, f"{what} named {name!r} exists")
         try:
-            got = await asyncio.to_thread(parse_object_set, record, None)
-        except ObjectSetError as exc:
+            # SceneFileError and ObjectSetError are ValueErrors naming the field at fault
+            got = await asyncio.to_thread(parse_scene if scene else parse_object_set, record, None)
+        except ValueError as exc:
             raise Refused(422, str(exc)) from None
         try:
-            await asyncio.to_thread(self.store.add_scene, name, record, "object_sets")
+            await asyncio.to_thread(self.store.add_scene, name, record,
+                                    "scenes" if scene else "object_sets")
         except ValueError as exc:
             raise Refused(409, str(exc)) from None
-        self.uploaded_sets[name] = record
+        uploaded[name] = record
         return {"name": name, "source": "uploaded", "objects": len(got.objects)}
 
     def list_object_sets(self) -> list[dict[str, Any]]:

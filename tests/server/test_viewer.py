@@ -8,7 +8,6 @@ import time
 
 import httpx
 import numpy as np
-import pytest
 
 from server.viewer import (
     NEUTRAL,
@@ -328,7 +327,6 @@ def test_recognition_view_draws_a_sphere_per_object_and_the_entropy_raster(make_
 
 
 def test_sim_arm_follows_the_robot_after_a_push(make_client) -> None:
-    pytest.importorskip("yourdfpy")
     client = make_client(robot="sim", samples=40, viewer=True, viser_port=free_port())
     viewer = client.app.state.viewer
     sid = client.post("/api/sessions", json={"seed": 0}, headers=AUTH).json()["id"]
