@@ -39,6 +39,9 @@ Deviations from the paper, each switchable in `TrackerConfig`:
   the same surface-and-colour test accepts it (moved if displaced > 3 cm). Key points fail
   when an object turns its print to a grazing angle; the surface still shows where it is.
   On `nudge bench pipeline` (15 scenes) this cut part losses from 4.5% to 3.8% per step.
+- One motion, one decision (`motion_consensus`): a part whose fit is the same rigid motion
+  as a part that moved moved too, so an object turned about one end is not cut in two by the
+  per-part 3 cm threshold.
 - Plain objects (`surface_fit`, `core.parts.surface_fit`): a part no rule above found is
   found by registering, by point-to-plane ICP, the surface segment it was on (else its own
   kept surface) on the current cloud, from where it was, where nearby fits went and where
@@ -133,6 +136,11 @@ class TrackerConfig:
             (`min_part_keypoints` applies only without the fallback), and `surface_check`
             counts only points that land on a current point of their colour.
         surface_fit_fraction, surface_fit_yaw: see `surface_fit`.
+        motion_consensus: parts whose accepted transforms are one rigid motion (turned alike
+            to within `consensus_rotation` degrees, agreeing on the part's centre to within
+            `inlier_threshold`) are moved together when one of them moved by the rules above
+            (`PartTracker._motion_consensus`); the simulator's truth applies the same rule per
+            body.
     """
 
     radius: float = 0.06
@@ -166,6 +174,8 @@ class TrackerConfig:
     surface_fit: bool = True
     surface_fit_fraction: float = 0.6
     surface_fit_yaw: float = 25.0
+    motion_consensus: bool = True
+    consensus_rotation: float = 3.0
 
     def __post_init__(self) -> None:
         if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
@@ -178,6 +188,8 @@ class TrackerConfig:
             raise ValueError("RANSAC needs >= 1 iteration and >= 3 inliers")
         if self.model_steps < 1:
             raise ValueError("model_steps must be >= 1")
+        if not 0 <= self.consensus_rotation < 90:
+            raise ValueError("consensus_rotation must be in [0, 90) degrees")
         if not 0 < self.surface_fit_fraction <= 1 or not 0 <= self.surface_fit_yaw < 90:
             raise ValueError("surface_fit_fraction must be in (0, 1] and surface_fit_yaw in "
                              "[0, 90) degrees")
@@ -193,6 +205,8 @@ class TrackerConfig:
         if "surface_fit" not in d:
             # settings saved before the geometric fallback existed: as they tracked then
             d["surface_fit"] = False
+        if "motion_consensus" not in d:
+            d["motion_consensus"] = False  # saved before parts decided together
         seg = d.pop("segments", {})
         return cls(**d, segments=None if seg is None else SegmentConfig(**seg))
 
@@ -326,6 +340,7 @@ class PartTracker:
         n_inl = np.zeros(n_old, np.int64)
         confirmed = np.zeros(n_old, bool)
         prev_segment = self.part_segment.copy()
+        centres_before = self.centres[:n_old].copy()
         moves: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         unfound: set[int] = set()
         if n_old and rng is not None and len(kps):
@@ -359,6 +374,8 @@ class PartTracker:
                 self._surface_refind(cloud, confirmed, observed, disp, moves)
         if cfg.surface_fit and n_old and rng is not None and np.any(~confirmed):
             self._surface_fits(cloud, seg, confirmed, prev_segment, observed, disp, moves)
+        if cfg.motion_consensus and moves:
+            self._motion_consensus(observed, centres_before, moves)
         if self.config.carry_lost and cfg.segments is not None and moves:
             confirmed |= self._carry_lost(confirmed, prev_segment, moves, unfound)
         self._prev_kps, self._prev_kp_seg = kps, kp_seg
@@ -399,6 +416,40 @@ class PartTracker:
             return False
         pts, rgb = self.part_surface[i]
         return len(pts) < 10 or not self._surface_there(self._cloud, pts, rgb)
+
+    def _motion_consensus(self, observed: np.ndarray, centres_before: np.ndarray,
+                          moves: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
+        """Parts of one rigid motion decide together: a part seen still whose accepted
+        transform is the transform of a part seen moved (turned alike to within
+        `consensus_rotation` degrees, and that part's transform puts this part's centre within
+        `inlier_threshold` of where its own puts it) is seen moved too, and so on from the
+        parts that joined (a fit on a few key points turns by a few degrees of noise, so a
+        part beside the pivot may agree with its neighbours only).
+
+        The paper thresholds each part's displacement on its own, so an object that turns
+        about a point near one end has parts beside the pivot "still" and the rest "moved" in
+        the same push (on `nudge bench pipeline` a box turned by 9.9 degrees gave 9 of its 23
+        parts still): the model, in which an object moves or not, then cuts it in two. A still
+        neighbour cannot join: the identity agrees with a motion that moved a part by 3 cm
+        only at distances beyond any tabletop object (3 degrees: 0.4 m). Updates `observed`
+        in place."""
+        cfg = self.config
+        front = [j for j in moves if observed[j] == 1]
+        waiting = [i for i in moves if observed[i] == 0]
+        # to closure: a part that joins carries its own transform to the next ones
+        while front and waiting:
+            joined = []
+            for i in waiting:
+                R_i, t_i = moves[i]
+                c = centres_before[i]
+                own = R_i @ c + t_i
+                if any(rotation_degrees(moves[j][0] @ R_i.T) <= cfg.consensus_rotation
+                       and np.linalg.norm(moves[j][0] @ c + moves[j][1] - own)
+                       <= cfg.inlier_threshold for j in front):
+                    observed[i] = 1
+                    joined.append(i)
+            waiting = [i for i in waiting if observed[i] == 0]
+            front = joined
 
     def _track_part(self, i: int, pk: Keypoints, kps: Keypoints, kp_tree: cKDTree,
                     recent: bool, rng: np.random.Generator, observed: np.ndarray,

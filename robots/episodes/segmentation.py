@@ -347,6 +347,10 @@ class RobotEpisode:
         if cfg.move_rotation > 0:  # the tracker's rule, on the true motion
             turned = true_rotations(tr["links"], tr["link_poses"], obs.link_poses)
             moved |= np.nan_to_num(turned) > cfg.move_rotation
+        if cfg.motion_consensus:  # the tracker's rule too: the parts of one body decide together
+            links = np.asarray(tr["links"])
+            for link in np.unique(links[moved & (links >= 0)]):
+                moved[links == link] = True
         self.true_moved = np.r_[moved, np.zeros(res.n_new, bool)]
         self.true_moved[np.r_[tr["links"] < 0, np.ones(res.n_new, bool)]] = False
         if res.n_new:

@@ -399,7 +399,8 @@ def test_a_part_turned_in_place_moved(apart_scene: PybulletRobot) -> None:
         robot.move_object(0, float(x), float(y), 0.2 + turn)
         views = _views(robot.observe())
         state = tracker.save()
-        plain = PartTracker.load({**state, "config": {**state["config"], "move_rotation": 0.0}})
+        plain = PartTracker.load({**state, "config": {**state["config"], "move_rotation": 0.0,
+                                                      "motion_consensus": False}})
         r = tracker.step(views, np.random.default_rng(0))
         r_plain = plain.step(views, np.random.default_rng(0))
         assert r.displacement[j] < 0.03
@@ -407,6 +408,44 @@ def test_a_part_turned_in_place_moved(apart_scene: PybulletRobot) -> None:
         assert r_plain.observed[j] == 0
         others = np.flatnonzero((objs >= 0) & (objs != 0))
         assert np.all(r.observed[others] <= 0) and np.all(r_plain.observed[others] <= 0)
+    finally:
+        robot.restore_state(saved)
+
+
+def test_the_parts_of_one_turn_decide_together(apart_scene: PybulletRobot) -> None:
+    """Motion consensus: the shoe box turned by 8 degrees (below the rotation rule's 10) about
+    one of its parts leaves the parts beside the pivot under 3 cm while the far end moves
+    more. Each part on its own: some still, some moved, one object cut in two. Deciding
+    together (the same rigid motion), every found part of the box moved; the other objects
+    stay still either way."""
+    robot = apart_scene
+    saved = robot.save_state()
+    try:
+        tracker = PartTracker(TrackerConfig())
+        tracker.first(_views(robot.observe()))
+        links, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
+                                    robot.link_object)
+        on0 = np.flatnonzero(objs == 0)
+        ends = tracker.centres[on0, :2]
+        far = np.linalg.norm(ends[:, None] - ends[None], axis=2)
+        a, _ = np.unravel_index(np.argmax(far), far.shape)
+        pivot = ends[a].copy()  # one end of the box: the other end swings furthest
+        base = robot.link_poses()[links[on0[a]]][:2, 3]
+        turn = np.radians(8.0)
+        c, s = np.cos(turn), np.sin(turn)
+        x, y = pivot + np.array([[c, -s], [s, c]]) @ (base - pivot)
+        robot.move_object(0, float(x), float(y), 0.2 + turn)
+        views = _views(robot.observe())
+        state = tracker.save()
+        alone = PartTracker.load({**state, "config": {**state["config"],
+                                                      "motion_consensus": False}})
+        r = tracker.step(views, np.random.default_rng(0))
+        r_alone = alone.step(views, np.random.default_rng(0))
+        seen = on0[r_alone.observed[on0] >= 0]
+        assert np.any(r_alone.observed[seen] == 0) and np.any(r_alone.observed[seen] == 1)
+        assert np.all(r.observed[on0[r.observed[on0] >= 0]] == 1)
+        others = np.flatnonzero((objs >= 0) & (objs != 0))
+        assert np.all(r.observed[others] <= 0) and np.all(r_alone.observed[others] <= 0)
     finally:
         robot.restore_state(saved)
 
