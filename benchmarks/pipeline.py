@@ -22,7 +22,10 @@ streams' root; its random pushes and its oracle's sampler draw from
 setting (`--grid radius=0.04,0.06 move_rotation=0,10`). `--stop-below X` stops a scene when
 no push of the dashboard's ranking is expected to gain more than X nats
 (`core.segmentation.policy.stop_decision`: each gain plus two standard errors) and reports
-the quality there and the pushes saved.
+the quality there and the pushes saved. `--prior FILE` (a `nudge.visual-prior/1` file, such as
+the `visual_prior.json` that `nudge bench visual` learns on its own training scenes) puts
+the spatial clue into the gibbs column and the mi policy's ranking, as a session made with
+that prior has it; pairwise, rigid and the oracle stay blind.
 
 Writes quality.png, tracker.png, results.json and the logs (interaction-log JSON, replayable
 with `nudge segment`) into --out (one folder per grid point).
@@ -44,10 +47,11 @@ from core.parts.tracker import TrackerConfig
 from core.provenance import code_version
 from core.segmentation import belief as beliefs
 from core.segmentation.baselines import pairwise, rigid
-from core.segmentation.gibbs import GibbsConfig, sample_posterior
+from core.segmentation.gibbs import GibbsConfig, ShapePrior, VisualPrior, sample_posterior
 from core.segmentation.interaction_log import UNSEEN, InteractionLog
 from core.segmentation.policy import RankedPush, stop_decision
 from core.segmentation.quality import fowlkes_mallows
+from core.segmentation.visual import load_prior, prior_from_dict, prior_to_dict
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,6 +69,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     scene_files.add_argument(parser)
     parser.add_argument("--policy", choices=["random", "mi"], default="random",
                         help="random pushes (Sec. IV-B) or the dashboard's proposals (mi)")
+    parser.add_argument("--prior", default=None, metavar="FILE",
+                        help="a visual prior (nudge.visual-prior/1, e.g. from nudge bench "
+                             "visual): gibbs samples with the spatial clue, as a session "
+                             "made with that prior does (the oracle stays blind)")
     parser.add_argument("--stop-below", type=float, default=None, metavar="NATS",
                         help="stop a scene's pushes when no push is expected to gain more "
                              "than this (gain + 2 se; reports the pushes saved)")
@@ -99,16 +107,17 @@ def _override(cfg: TrackerConfig, items: list[str]) -> TrackerConfig:
 
 
 def _quality(log: InteractionLog, method: str, samples: int, rng: np.random.Generator,
-             seed: int) -> tuple[list[float], float]:
+             seed: int, visual: VisualPrior | ShapePrior | None = None
+             ) -> tuple[list[float], float]:
     """Fowlkes-Mallows after every prefix; gibbs as a session with root seed `seed` reports it
-    (its posterior streams), the oracle with `rng`."""
+    (its posterior streams, with the session's spatial clue `visual`), the oracle with `rng`."""
     out, secs = [], 0.0
     labels = {i: v for i, v in enumerate(log.ground_truth or ()) if v is not None}
     for t in range(log.n_steps + 1):
         pre = log.prefix(t)
         t0 = time.perf_counter()
         if method == "gibbs":
-            C, _ = beliefs.prefix_coassignment(log, seed, samples, t)
+            C, _ = beliefs.prefix_coassignment(log, seed, samples, t, visual=visual)
             secs += time.perf_counter() - t0
             fm = beliefs.fowlkes_mallows_at(C, labels, log.born_by(t))
             out.append(float("nan") if fm is None else fm)
@@ -175,6 +184,12 @@ def _tracker(args: argparse.Namespace, point: dict[str, Any]) -> TrackerConfig:
     return dataclasses.replace(cfg, **fields)
 
 
+def _prior(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The parameters of `--prior` (None without it); ValueError naming the file if bad."""
+    path = getattr(args, "prior", None)
+    return None if path is None else prior_to_dict(load_prior(path))
+
+
 def _settings(args: argparse.Namespace, point: dict[str, Any]) -> dict[str, Any]:
     """A trial's config at a grid point: every setting that changes a scene's result."""
     st = {"scene": point.get("scene", args.scene), "pushes": point.get("pushes", args.pushes),
@@ -182,6 +197,9 @@ def _settings(args: argparse.Namespace, point: dict[str, Any]) -> dict[str, Any]
           "policy": point.get("policy", args.policy),
           "stop_below": point.get("stop_below", getattr(args, "stop_below", None)),
           "tracker": _tracker(args, point).to_dict()}
+    prior = _prior(args)
+    if prior is not None:  # only then: the trials of runs without a clue keep their keys
+        st["prior"] = prior
     if st["pushes"] < 1 or st["samples"] < 1 or not st["tracker"]["radius"] > 0:
         raise ValueError("scenes, pushes, samples and radius must be positive")
     if st["stop_below"] is not None and not st["stop_below"] >= 0:
@@ -200,6 +218,7 @@ def trial(config: dict[str, Any], seed: int) -> dict[str, Any]:
 
     pushes, samples, policy = int(config["pushes"]), int(config["samples"]), config["policy"]
     stop_below = config.get("stop_below")
+    visual = prior_from_dict(config["prior"]) if config.get("prior") else None
     tracker_cfg = TrackerConfig.from_dict(config["tracker"])
     streams = np.random.SeedSequence(seed).spawn(2)
     policy_rng = np.random.default_rng(streams[STREAM_POLICY])
@@ -226,7 +245,7 @@ def trial(config: dict[str, Any], seed: int) -> dict[str, Any]:
             b = None
             if policy == "mi" or stop_below is not None:
                 t0 = time.perf_counter()
-                b = beliefs.belief(log, seed, samples, cand)
+                b = beliefs.belief(log, seed, samples, cand, visual=visual)
                 stage["select"].append(time.perf_counter() - t0)
             if stop_below is not None and b is not None:
                 # the dashboard's ranking, each gain with its standard error, judged as the
@@ -303,7 +322,8 @@ def trial(config: dict[str, Any], seed: int) -> dict[str, Any]:
         rows["logs"] = {"log": log.to_json(), "oracle": olog.to_json()}
         quality = {}
         for m in METHODS:
-            q, secs = _quality(olog if m == "oracle" else log, m, samples, sampler_rng, seed)
+            q, secs = _quality(olog if m == "oracle" else log, m, samples, sampler_rng, seed,
+                               visual)
             quality[m] = q + [q[-1]] * (pushes + 1 - len(q))
             if m == "gibbs":
                 stage["infer"].append(secs)
@@ -435,6 +455,8 @@ def _aggregate(args: argparse.Namespace, st: dict[str, Any], outcomes: list[runn
               "code_version": version, "tracker": st["tracker"]}
     if st["stop_below"] is not None:
         config["stop_below"] = st["stop_below"]
+    if st.get("prior") is not None:
+        config["visual_prior"] = st["prior"]
     if args.scene_file:
         config["scene"] = "scene files"
         config["scene_files"] = [Path(o.trial.config["scene"]).name for o in outcomes]

@@ -32,9 +32,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
@@ -174,16 +175,44 @@ def centred_xy(positions: np.ndarray, mask: np.ndarray | None = None) -> np.ndar
     return xy - xy[keep].mean(axis=0) if keep.any() else xy
 
 
+def prior_to_dict(prior: VisualPrior | ShapePrior) -> dict[str, object]:
+    """The prior's parameters: {"clue": "compact", "sigma", "v", "weight"} for the paper's
+    clue, {"clue": "shape", "k0", "nu0", "psi", "weight"} for the shape clue."""
+    if isinstance(prior, ShapePrior):
+        return {"clue": "shape", "k0": prior.k0, "nu0": prior.nu0, "psi": prior.psi,
+                "weight": prior.weight}
+    return {"clue": "compact", "sigma": prior.sigma, "v": prior.v, "weight": prior.weight}
+
+
+def prior_from_dict(obj: Mapping[str, Any]) -> VisualPrior | ShapePrior:
+    """The prior `prior_to_dict` wrote (other keys ignored; "clue" defaults to the paper's,
+    "weight" to 1); ValueError (one line, without the source's name) if malformed."""
+    clue = obj.get("clue", "compact")
+    try:
+        weight = check_weight(float(obj.get("weight", 1.0)))
+    except (TypeError, ValueError):
+        raise ValueError("weight must be a number in (0, 10]") from None
+    if clue == "shape":
+        try:
+            return ShapePrior(k0=float(obj["k0"]), nu0=float(obj["nu0"]), psi=float(obj["psi"]),
+                              weight=weight)
+        except (KeyError, TypeError, ValueError):
+            raise ValueError("a shape prior needs k0 > 0, nu0 > 1 and psi > 0") from None
+    if clue != "compact":
+        raise ValueError(f"unknown clue {clue!r} (compact or shape)")
+    try:
+        return VisualPrior(sigma=float(obj["sigma"]), v=float(obj["v"]), weight=weight)
+    except (KeyError, TypeError, ValueError):
+        raise ValueError("sigma and v must be positive numbers") from None
+
+
 def save_prior(prior: VisualPrior | ShapePrior, path: str | Path, **info: object) -> None:
     """Write a prior file: {"format": "nudge.visual-prior/1", "sigma", "v"} for the paper's
     clue, with "clue": "shape" and "k0", "nu0", "psi" for the shape clue; "weight" (optional
     on reading, default 1) multiplies the clue's log-likelihood."""
-    if isinstance(prior, ShapePrior):
-        body: dict[str, object] = {"clue": "shape", "k0": prior.k0, "nu0": prior.nu0,
-                                   "psi": prior.psi}
-    else:
-        body = {"sigma": prior.sigma, "v": prior.v}
-    body["weight"] = prior.weight
+    body = prior_to_dict(prior)
+    if body["clue"] == "compact":
+        del body["clue"]  # the paper's clue: files written before the shape clue had none
     Path(path).write_text(json.dumps({"format": "nudge.visual-prior/1", **body, **info}))
 
 
@@ -191,27 +220,16 @@ def load_prior(path: str | Path) -> VisualPrior | ShapePrior:
     """Read a prior file; ValueError (one line) if malformed."""
     try:
         obj = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot be read ({exc.__class__.__name__})") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not valid JSON ({exc.msg})") from None
     if not isinstance(obj, dict) or obj.get("format") != "nudge.visual-prior/1":
         raise ValueError(f"{path}: not a visual prior (format nudge.visual-prior/1)")
-    clue = obj.get("clue", "compact")
     try:
-        weight = check_weight(float(obj.get("weight", 1.0)))
-    except (TypeError, ValueError):
-        raise ValueError(f"{path}: weight must be a number in (0, 10]") from None
-    if clue == "shape":
-        try:
-            return ShapePrior(k0=float(obj["k0"]), nu0=float(obj["nu0"]), psi=float(obj["psi"]),
-                              weight=weight)
-        except (KeyError, TypeError, ValueError):
-            raise ValueError(f"{path}: a shape prior needs k0 > 0, nu0 > 1 and psi > 0") from None
-    if clue != "compact":
-        raise ValueError(f"{path}: unknown clue {clue!r} (compact or shape)")
-    try:
-        return VisualPrior(sigma=float(obj["sigma"]), v=float(obj["v"]), weight=weight)
-    except (KeyError, TypeError, ValueError):
-        raise ValueError(f"{path}: sigma and v must be positive numbers") from None
+        return prior_from_dict(obj)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def builtin_prior(n_scenes: int = 20, seed: int = 0, clue: str = "compact"

@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 
-from core.segmentation.gibbs import ShapePrior
 from core.segmentation.interaction_log import UNSEEN, InteractionLog
 from robots.episodes import check_scene
 from server.db import SessionRow, Store
@@ -133,7 +132,7 @@ class SessionManager:
         sessions give the same weight). The sessions made from now on use it. Refused (409)
         when no session has two labelled parts with positions, or, to weigh, none has a
         push; nothing changes then."""
-        from core.segmentation.visual import calibrate_weight, learn_prior_from_logs
+        from core.segmentation.visual import calibrate_weight, learn_prior_from_logs, prior_to_dict
 
         logs, ids = [], []
         for s in self.sessions.values():
@@ -151,10 +150,7 @@ class SessionManager:
                 raise Refused(409, "no labelled session has a push to weigh the clue on")
             prior, scores = await asyncio.to_thread(
                 calibrate_weight, prior, pushed, np.random.default_rng(0))
-        params = ({"clue": "shape", "k0": prior.k0, "nu0": prior.nu0, "psi": prior.psi}
-                  if isinstance(prior, ShapePrior) else
-                  {"clue": "compact", "sigma": prior.sigma, "v": prior.v})
-        params["weight"] = prior.weight
+        params = prior_to_dict(prior)
         if scores is not None:
             params["weight_scores"] = {str(w): round(v, 5) for w, v in scores.items()}
         record = {**params, "scenes": used, "sessions": ids, "at": time.time()}

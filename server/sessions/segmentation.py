@@ -21,6 +21,7 @@ from core.segmentation import belief as beliefs
 from core.segmentation.gibbs import ShapePrior, VisualPrior
 from core.segmentation.interaction_log import UNSEEN, InteractionLog
 from core.segmentation.policy import RankedPush, stop_decision
+from core.segmentation.visual import prior_from_dict
 from robots.episodes.types import FirstLook, PartsView, PlannedPush, PushOutcome
 from server.db import SessionRow
 from server.sessions import audit
@@ -116,11 +117,7 @@ class SegmentationSession(Session):
         info = self.visual_info
         if info is None or log_.positions is None:
             return None
-        weight = float(info.get("weight", 1.0))
-        if info.get("clue") == "shape":
-            return ShapePrior(k0=float(info["k0"]), nu0=float(info["nu0"]),
-                              psi=float(info["psi"]), weight=weight)
-        return VisualPrior(sigma=float(info["sigma"]), v=float(info["v"]), weight=weight)
+        return prior_from_dict(info)
 
     def labels_list(self) -> list[Any] | None:
         if not self.labels or self.log is None:
