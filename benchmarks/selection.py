@@ -18,7 +18,9 @@ Policies (`--policies`, default `mi,random`):
 - `mi-map`: the posterior it ranks on has the rates fixed to their mode, not their mean;
 - `mi-born-before`: the candidates only the parts that existed at the operator move (the
   parts the tracker makes after later pushes are left out);
-- `mi-precise`: 800 posterior samples and J = K = 400 for the ranking (less noise).
+- `mi-precise`: 800 posterior samples and J = K = 400 for the ranking (less noise);
+- `mi-collapsed`: the posterior it ranks on marginalises the rates (Beta priors, as a
+  dashboard session's sampler does) instead of fixing them.
 
 Every policy draws on its own stream (by name), so a policy's trials are the same whichever
 others run beside it; quality is always judged by the same model (the mean rates, 200
@@ -34,6 +36,16 @@ the old objects' older parts; the paired difference after the first three select
 three, then mean and SE over trials), the pushes where it is below zero, the final
 qualities, the trials won and lost at the end, and the seconds per MI selection.
 `selection-partial.json` in `--out` holds the trials done so far, rewritten after each.
+
+Scene files (`--scene-file FILE|DIR...`, nudge.scene/1, `--world sim` only): the files replace
+the built-in cluster3_far2 trial scene, one trial per file in order; `--trials N` (at least the
+number of files) goes round the files again, each trial with a seed of its own (a file places
+its objects itself: the seed drives the tracker and the pushes). The operator move is all of
+the file's `operator_moves`, one rescan each, and the new objects are the objects those moves
+name; a file without operator_moves is refused before anything runs. The train/test split:
+the rates are calibrated on built-in cluster4 scenes (`--calibration-scenes`), or with
+`--calibration-scene-file FILE|DIR...` on those files (one calibration scene each, 15 random
+pushes, no operator move); a file in both sets (or a copy of one) is refused.
 """
 
 from __future__ import annotations
@@ -46,6 +58,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from benchmarks import scene_files
 from benchmarks.report import curve, plot_curves, summary
 from benchmarks.worlds import calibration_posteriors, make_world
 from core.segmentation.api import quality
@@ -57,12 +70,15 @@ from core.segmentation.policy import random_push, rank_pushes
 
 #: every policy, in the order their streams are spawned (a fixed order: same stream per name)
 ALL_POLICIES = ("mi", "random", "mi-nested", "mi-all-seen", "mi-map", "mi-born-before",
-                "mi-precise")
-N_IN_REACH = 3  # objects 3 and 4 start out of reach
+                "mi-precise", "mi-collapsed")
+N_IN_REACH = 3  # objects 3 and 4 of cluster3_far2 start out of reach
+DEFAULT_TRIALS = 10
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--trials", type=int, default=10)
+    parser.add_argument("--trials", type=int, default=None,
+                        help=f"trials (default {DEFAULT_TRIALS}; with --scene-file one per file, "
+                             "and more go round the files again with new seeds)")
     parser.add_argument("--random-pushes", type=int, default=10)
     parser.add_argument("--selected-pushes", type=int, default=5)
     parser.add_argument("--calibration-scenes", type=int, default=5)
@@ -70,18 +86,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policies", default="mi,random",
                         help=f"comma-separated, from {','.join(ALL_POLICIES)}; must hold random")
     parser.add_argument("--world", choices=["sim", "synthetic"], default="sim")
+    scene_files.add_argument(
+        parser, "--scene-file",
+        help="trial scenes from files (nudge.scene/1) or folders of them, instead of the "
+             "built-in cluster3_far2: one trial per file; the operator move is the file's "
+             "operator_moves (required) and the new objects the ones they move; --world sim")
+    scene_files.add_argument(
+        parser, "--calibration-scene-file",
+        help="calibrate the rates on these scene files (one scene each) instead of "
+             "--calibration-scenes built-in cluster4 scenes; none may be a trial scene")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("bench-out/selection"))
 
 
 def _calibrate(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.SeedSequence,
-               progress) -> tuple[Rates, Rates]:
-    """Rates from earlier data (Sec. IV-C): `n_scenes` cluster4 scenes with random pushes.
-    Returns (posterior means, each sample canonicalised, averaged over scenes; the mode of
-    the rates given the canonicalised counts averaged over samples, averaged over scenes).
-    The same scenes and streams as `benchmarks.worlds.calibrate_rates`."""
+               progress, scenes: list[str] | None = None) -> tuple[Rates, Rates]:
+    """Rates from earlier data (Sec. IV-C): `n_scenes` cluster4 scenes (or the scene files
+    `scenes`) with random pushes. Returns (posterior means, each sample canonicalised,
+    averaged over scenes; the mode of the rates given the canonicalised counts averaged over
+    samples, averaged over scenes). The same scenes and streams as
+    `benchmarks.worlds.calibrate_rates`."""
     means, modes = [], []
-    for post in calibration_posteriors(kind, n_scenes, pushes, seed_seq, progress):
+    for post in calibration_posteriors(kind, n_scenes, pushes, seed_seq, progress, scenes):
         means.append(post.map_rates().as_array())
         modes.append(_mode_rates(post))
     return Rates(*map(float, np.mean(means, axis=0))), Rates(*map(float, np.mean(modes, axis=0)))
@@ -127,35 +153,69 @@ def _choose(policy: str, world, log: InteractionLog, post: Posterior | None,
     return rank_pushes(target, log, cand, rng, **kwargs)[0].part
 
 
+def _is_new(gt: np.ndarray, new: list[int] | None) -> np.ndarray:
+    """Which object labels (-1: none) are new objects: those the scene's operator moves bring
+    (`new`, a scene file's), or for cluster3_far2 objects N_IN_REACH and on."""
+    gt = np.asarray(gt)
+    if new is None:
+        return gt >= N_IN_REACH
+    return np.isin(gt, new)
+
+
+def _trial_scenes(args: argparse.Namespace) -> tuple[list, dict, list]:
+    """(trial scene files, one per trial, or [] for the built-in scene; each distinct trial
+    file's new objects (`scene_files.moved_objects`); the calibration files), all checked:
+    ValueError (one line) for a bad file, a trial file without operator moves, a file in
+    both sets, fewer trials than files, or files with the synthetic world."""
+    files = scene_files.scene_files(args, "--scene-file")
+    cal_files = scene_files.scene_files(args, "--calibration-scene-file")
+    scene_files.refuse_synthetic(args.world, files, "--scene-file")
+    scene_files.refuse_synthetic(args.world, cal_files, "--calibration-scene-file")
+    new_of = {f: scene_files.moved_objects(f) for f in files}
+    for f, new in new_of.items():
+        if not new:
+            raise ValueError(f"{f.name}: no operator_moves (the selection experiment needs an "
+                             "operator move bringing objects within reach)")
+    scene_files.refuse_overlap(files, cal_files, "--scene-file", "--calibration-scene-file")
+    per_trial = scene_files.cycle(files, args.trials, "--scene-file", "--trials")
+    return per_trial, new_of, cal_files
+
+
 def run(args: argparse.Namespace) -> dict:
-    if min(args.trials, args.random_pushes, args.selected_pushes, args.calibration_scenes,
-           args.samples) < 1:
+    if min(DEFAULT_TRIALS if args.trials is None else args.trials, args.random_pushes,
+           args.selected_pushes, args.calibration_scenes, args.samples) < 1:
         raise ValueError("trials, pushes, calibration scenes and samples must be >= 1")
     policies = tuple(p.strip() for p in args.policies.split(",") if p.strip())
     unknown = sorted(set(policies) - set(ALL_POLICIES))
     if unknown or "random" not in policies or len(set(policies)) != len(policies):
         raise ValueError(f"--policies: distinct names from {', '.join(ALL_POLICIES)}, "
                          f"random among them (got {args.policies!r})")
+    per_trial, new_of, cal_files = _trial_scenes(args)
+    n_trials = len(per_trial) if per_trial else (args.trials or DEFAULT_TRIALS)
     started = time.perf_counter()
-    cal_ss, *trial_ss = np.random.SeedSequence(args.seed).spawn(args.trials + 1)
+    cal_ss, *trial_ss = np.random.SeedSequence(args.seed).spawn(n_trials + 1)
     horizon = args.random_pushes + args.selected_pushes
-    with tqdm(total=args.calibration_scenes, desc="rates", unit="scene") as bar:
-        rates, mode_rates = _calibrate(args.world, args.calibration_scenes, 15, cal_ss, bar)
+    with tqdm(total=len(cal_files) or args.calibration_scenes, desc="rates", unit="scene") as bar:
+        rates, mode_rates = _calibrate(args.world, args.calibration_scenes, 15, cal_ss, bar,
+                                       [str(f) for f in cal_files] or None)
     config = GibbsConfig(n_samples=args.samples, fixed_rates=rates)
     rank_config = {"mi-map": GibbsConfig(n_samples=args.samples, fixed_rates=mode_rates),
-                   "mi-precise": GibbsConfig(n_samples=4 * args.samples, fixed_rates=rates)}
-    q = {p: np.zeros((args.trials, horizon + 1)) for p in policies}
-    where = {p: np.full((args.trials, args.selected_pushes, 3), np.nan) for p in policies}
+                   "mi-precise": GibbsConfig(n_samples=4 * args.samples, fixed_rates=rates),
+                   "mi-collapsed": GibbsConfig(n_samples=args.samples)}
+    q = {p: np.zeros((n_trials, horizon + 1)) for p in policies}
+    where = {p: np.full((n_trials, args.selected_pushes, 3), np.nan) for p in policies}
     select_s: dict[str, list[float]] = {p: [] for p in policies if p != "random"}
     late_parts = []
     no_push = 0
-    bar = tqdm(total=args.trials * (args.random_pushes + len(policies) * args.selected_pushes),
+    bar = tqdm(total=n_trials * (args.random_pushes + len(policies) * args.selected_pushes),
                desc="pushes", unit="push")
     for trial, ss in enumerate(trial_ss):
         world_ss, rng_ss, policy_ss = ss.spawn(3)
         streams = dict(zip(ALL_POLICIES, policy_ss.spawn(len(ALL_POLICIES)), strict=True))
         rng = np.random.default_rng(rng_ss)
-        world = make_world(args.world, "cluster3_far2", world_ss, horizon)
+        scene = str(per_trial[trial]) if per_trial else "cluster3_far2"
+        new = new_of[per_trial[trial]] if per_trial else None
+        world = make_world(args.world, scene, world_ss, horizon)
         try:
             prefix = [quality(world.log(), sample_posterior(world.log(), config, rng).coassignment())]
             for _ in range(args.random_pushes):
@@ -189,7 +249,7 @@ def run(args: argparse.Namespace) -> dict:
                         no_push += 1
                     else:
                         gt = log.ground_truth[part]
-                        new_obj = gt is not None and gt >= N_IN_REACH
+                        new_obj = gt is not None and bool(_is_new(gt, new))
                         late = bool(log.born[part] >= t_move)
                         where[policy][trial, k] = [new_obj, (not new_obj) and late,
                                                    (not new_obj) and not late]
@@ -201,13 +261,31 @@ def run(args: argparse.Namespace) -> dict:
                 if policy == "random":
                     gt = np.array([-1 if g is None else g for g in world.log().ground_truth])
                     late_parts.append(int(np.sum((world.log().born >= t_move)
-                                                 & (gt >= 0) & (gt < N_IN_REACH))))
+                                                 & (gt >= 0) & ~_is_new(gt, new))))
         finally:
             world.close()
         _write_partial(args.out, trial + 1, policies, q, where)
     bar.close()
+    scenes = _scenes_config(per_trial, cal_files, new_of)
     return _report(args, policies, q, where, select_s, late_parts, no_push, rates, mode_rates,
-                   config, started)
+                   config, started, n_trials, scenes)
+
+
+def _scenes_config(per_trial: list, cal_files: list, new_of: dict) -> dict:
+    """What the trials and the calibration ran on, for the summary's config: the built-in
+    scene names, or each file's name, content hash and new objects (and which file each
+    trial ran on)."""
+    cfg: dict = {"scene": "cluster3_far2"}
+    if new_of:
+        files = list(new_of)
+        cfg = {"scene": "scene files",
+               "scene_files": [{**d, "new_objects": new_of[f]}
+                               for d, f in zip(scene_files.describe(files), files, strict=True)],
+               "trial_scene_files": [f.name for f in per_trial]}
+    cfg["calibration_scene"] = "scene files" if cal_files else "cluster4"
+    if cal_files:
+        cfg["calibration_scene_files"] = scene_files.describe(cal_files)
+    return cfg
 
 
 def _write_partial(out: Path, done: int, policies, q, where) -> None:
@@ -221,7 +299,7 @@ def _write_partial(out: Path, done: int, policies, q, where) -> None:
 
 
 def _report(args, policies, q, where, select_s, late_parts, no_push, rates, mode_rates,
-            config, started) -> dict:
+            config, started, n_trials, scenes) -> dict:
     first = args.random_pushes + 1
     span = slice(first, min(first + 3, args.random_pushes + args.selected_pushes + 1))
     curves = {p: curve(q[p]) for p in policies}
@@ -259,10 +337,11 @@ def _report(args, policies, q, where, select_s, late_parts, no_push, rates, mode
                     xlabel="push after the operator move", ylabel="share on new objects",
                     ylim=(0, 1.02), title="where the selected pushes go"),
     ]
-    cfg = {"trials": args.trials, "random_pushes": args.random_pushes,
+    cfg = {"trials": n_trials, "random_pushes": args.random_pushes,
            "selected_pushes": args.selected_pushes, "world": args.world, "seed": args.seed,
            "samples": args.samples, "J": 100, "K": 100, "alpha": config.alpha,
-           "calibration_scenes": args.calibration_scenes, "policies": list(policies)}
+           "calibration_scenes": len(scenes.get("calibration_scene_files", ()))
+           or args.calibration_scenes, "policies": list(policies), **scenes}
     raw = {"quality": {p: q[p].tolist() for p in policies},
            "where": {p: where[p].tolist() for p in policies}}
     return summary("selection", cfg, curves, figures, plots, started, args.out, raw)

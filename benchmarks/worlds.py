@@ -5,12 +5,15 @@ interface.
 A world knows its interaction log so far, which parts can be pushed, and the ground truth
 (evaluation only); it can push a part, apply the scene's operator move (not a push: no step
 is logged), and save and restore its state so that two policies can start from the same one.
+
+A world's scene is a layout name of `LAYOUTS` or, for the pybullet world, the path of a scene
+file (`robots.scene_file`, nudge.scene/1); the synthetic world has layouts only.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -39,8 +42,17 @@ class World(Protocol):
     def close(self) -> None: ...
 
 
+def _is_file(scene: str) -> bool:
+    from robots.scene_file import is_scene_file
+
+    return scene not in LAYOUTS and is_scene_file(str(scene))
+
+
 class SyntheticWorld:
     def __init__(self, layout: str, rng: np.random.Generator, horizon: int = 15) -> None:
+        if layout not in LAYOUTS:
+            raise ValueError(f"the synthetic world has layouts only ({', '.join(LAYOUTS)}), "
+                             f"not {layout!r}: use the sim world for scene files")
         self.scene = SyntheticScene(SyntheticConfig(horizon=horizon, **LAYOUTS[layout][0]), rng)
 
     def log(self) -> InteractionLog:
@@ -67,12 +79,19 @@ class SyntheticWorld:
 
 class SimWorld:
     """The pybullet robot through the segmentation episode the dashboard drives (in this
-    process): the same plans, the same log growth (`InteractionLog.extend`)."""
+    process): the same plans, the same log growth (`InteractionLog.extend`).
 
-    def __init__(self, layout: str, seed: int) -> None:
+    `scene`: a layout name of `LAYOUTS` or the path of a scene file (placed as the file
+    says; `seed` then drives the tracker's stream only)."""
+
+    def __init__(self, scene: str, seed: int) -> None:
         from robots.episodes.segmentation import SimEpisode
 
-        self.episode = SimEpisode(scene=LAYOUTS[layout][1], seed=seed)
+        if scene not in LAYOUTS and not _is_file(scene):
+            raise ValueError(f"unknown layout {scene!r}: use {', '.join(LAYOUTS)} or a scene "
+                             "file (.json)")
+        self.episode = SimEpisode(scene=LAYOUTS[scene][1] if scene in LAYOUTS else str(scene),
+                                  seed=seed)
         first = self.episode.reset()
         self._log = InteractionLog(first.n_parts, np.zeros(0, np.int64),
                                    np.zeros((0, first.n_parts), np.int8),
@@ -95,8 +114,9 @@ class SimWorld:
         self._view = self.episode.parts()
 
     def operator_move(self) -> None:
-        # cluster3_far2 scripts one move per far object
-        for _ in range(2):
+        """The scene's scripted operator moves (cluster3_far2: one per far object; a scene
+        file: its `operator_moves`), one rescan each (each rescan applies the next move)."""
+        for _ in range(len(self.episode.robot.scene.operator_moves)):
             out = self.episode.rescan()
             self._log = self._log.extend(None, out.observed, out.n_parts, out.positions)
         self._view = self.episode.parts()
@@ -113,23 +133,29 @@ class SimWorld:
         self.episode.close()
 
 
-def make_world(kind: str, layout: str, seed_seq: np.random.SeedSequence, horizon: int = 15
+def make_world(kind: str, scene: str, seed_seq: np.random.SeedSequence, horizon: int = 15
                ) -> SyntheticWorld | SimWorld:
+    """The world `kind` ("synthetic" or "sim") on `scene` (a layout name; for "sim" also a
+    scene-file path), seeded from `seed_seq`; ValueError for a scene file in the synthetic
+    world."""
     if kind == "synthetic":
-        return SyntheticWorld(layout, np.random.default_rng(seed_seq), horizon)
+        return SyntheticWorld(scene, np.random.default_rng(seed_seq), horizon)
     if kind == "sim":
-        return SimWorld(layout, int(seed_seq.generate_state(1)[0]))
+        return SimWorld(scene, int(seed_seq.generate_state(1)[0]))
     raise ValueError(f"unknown world {kind!r}: use synthetic or sim")
 
 
 def calibration_posteriors(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.SeedSequence,
-                           progress: Any = None) -> Iterator[Posterior]:
-    """The earlier data of Sec. IV-C: for each of `n_scenes` cluster4 scenes pushed `pushes`
-    times at random, the posterior (400 samples) of its log."""
-    for ss in seed_seq.spawn(n_scenes):
+                           progress: Any = None, scenes: Sequence[str] | None = None
+                           ) -> Iterator[Posterior]:
+    """The earlier data of Sec. IV-C: for each of `n_scenes` cluster4 scenes (or each scene of
+    `scenes`, layout names or scene files, when given: `n_scenes` is then unused) pushed
+    `pushes` times at random, the posterior (400 samples) of its log."""
+    chosen = list(scenes) if scenes else ["cluster4"] * n_scenes
+    for ss, scene in zip(seed_seq.spawn(len(chosen)), chosen, strict=True):
         world_ss, rng_ss = ss.spawn(2)
         rng = np.random.default_rng(rng_ss)
-        world = make_world(kind, "cluster4", world_ss, pushes)
+        world = make_world(kind, scene, world_ss, pushes)
         try:
             for _ in range(pushes):
                 cand = world.candidates()
@@ -144,11 +170,13 @@ def calibration_posteriors(kind: str, n_scenes: int, pushes: int, seed_seq: np.r
 
 
 def calibrate_rates(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.SeedSequence,
-                    progress: Any = None) -> Rates:
-    """MAP rates from earlier data (Sec. IV-C, `calibration_posteriors`), each sample's rates
-    canonicalised (the m <-> 1 - m symmetry), averaged over scenes."""
+                    progress: Any = None, scenes: Sequence[str] | None = None) -> Rates:
+    """MAP rates from earlier data (Sec. IV-C, `calibration_posteriors`, on `scenes` when
+    given), each sample's rates canonicalised (the m <-> 1 - m symmetry), averaged over
+    scenes."""
     found = [post.map_rates().as_array()
-             for post in calibration_posteriors(kind, n_scenes, pushes, seed_seq, progress)]
+             for post in calibration_posteriors(kind, n_scenes, pushes, seed_seq, progress,
+                                                scenes)]
     return Rates(*map(float, np.mean(found, axis=0)))
 
 
