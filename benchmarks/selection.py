@@ -35,7 +35,10 @@ the old objects' older parts; the paired difference after the first three select
 (`pushes_11_13`: pushes 11-13 with the default ten random pushes; each trial's mean of the
 three, then mean and SE over trials), the pushes where it is below zero, the final
 qualities, the trials won and lost at the end, and the seconds per MI selection.
-`selection-partial.json` in `--out` holds the trials done so far, rewritten after each.
+A trial (`trial`) is one scene with every policy's branch, run by `benchmarks.runner` on
+local processes (`--workers`) or Ray and kept in the sweep store as it finishes, so a long
+run stopped at any point goes on where it stopped; trial k draws on
+`SeedSequence(seed).spawn(trials + 1)[k + 1]` whatever else runs (child 0 calibrates).
 
 Scene files (`--scene-file FILE|DIR...`, nudge.scene/1, `--world sim` only): the files replace
 the built-in cluster3_far2 trial scene, one trial per file in order; `--trials N` (at least the
@@ -51,14 +54,13 @@ pushes, no operator move); a file in both sets (or a copy of one) is refused.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from benchmarks import scene_files
+from benchmarks import runner, scene_files
 from benchmarks.report import curve, plot_curves, summary
 from benchmarks.worlds import calibration_posteriors, make_world
 from core.segmentation.api import quality
@@ -73,6 +75,8 @@ ALL_POLICIES = ("mi", "random", "mi-nested", "mi-all-seen", "mi-map", "mi-born-b
                 "mi-precise", "mi-collapsed")
 N_IN_REACH = 3  # objects 3 and 4 of cluster3_far2 start out of reach
 DEFAULT_TRIALS = 10
+#: --grid is refused (the bench has no swept settings); the runner's flags need the table
+GRID: dict = {}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -97,6 +101,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
              "--calibration-scenes built-in cluster4 scenes; none may be a trial scene")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("bench-out/selection"))
+    runner.add_arguments(parser, GRID)
 
 
 def _calibrate(kind: str, n_scenes: int, pushes: int, seed_seq: np.random.SeedSequence,
@@ -181,6 +186,87 @@ def _trial_scenes(args: argparse.Namespace) -> tuple[list, dict, list]:
     return per_trial, new_of, cal_files
 
 
+def _rank_configs(samples: int, rates: Rates, mode_rates: Rates) -> tuple[GibbsConfig,
+                                                                           dict[str, GibbsConfig]]:
+    """The judging posterior's config and the ranking posteriors' of the policies that rank on
+    their own."""
+    return (GibbsConfig(n_samples=samples, fixed_rates=rates),
+            {"mi-map": GibbsConfig(n_samples=samples, fixed_rates=mode_rates),
+             "mi-precise": GibbsConfig(n_samples=4 * samples, fixed_rates=rates),
+             "mi-collapsed": GibbsConfig(n_samples=samples)})
+
+
+def trial(config: dict, seed: int) -> dict:
+    """One trial (run by `benchmarks.runner`): trial `config["index"]` of the run with root
+    seed `seed`, its streams `SeedSequence(seed).spawn(trials + 1)[index + 1]` (child 0 is the
+    calibration's), so a trial is the same whichever others run. Rows: per policy the quality
+    after 0..P pushes, where each selected push went ([new object, an old object's part born
+    at the move or later, an old object's older part], None when nothing could be pushed) and
+    the seconds of each selection; the parts born on old objects after the move (random's
+    branch) and the selections that found nothing in reach."""
+    policies = list(config["policies"])
+    n_random, n_selected = int(config["random_pushes"]), int(config["selected_pushes"])
+    gibbs, rank_config = _rank_configs(int(config["samples"]), Rates(*config["rates"]),
+                                       Rates(*config["mode_rates"]))
+    new = config.get("new_objects")
+    ss = np.random.SeedSequence(seed, spawn_key=(int(config["index"]) + 1,))
+    world_ss, rng_ss, policy_ss = ss.spawn(3)
+    streams = dict(zip(ALL_POLICIES, policy_ss.spawn(len(ALL_POLICIES)), strict=True))
+    rng = np.random.default_rng(rng_ss)
+    rows: dict = {"q": {}, "where": {}, "select_s": {}, "late_parts": None, "no_push": 0}
+    world = make_world(config["world"], config["scene"], world_ss, n_random + n_selected)
+    try:
+        prefix = [quality(world.log(), sample_posterior(world.log(), gibbs, rng).coassignment())]
+        for _ in range(n_random):
+            part = random_push(world.candidates(), rng) if len(world.candidates()) else None
+            if part is not None:  # else every object is out of reach: the log stands
+                world.push(part)
+            log = world.log()
+            prefix.append(quality(log, sample_posterior(log, gibbs, rng).coassignment()))
+        world.operator_move()
+        saved = world.save()
+        at_move = world.log()
+        t_move = at_move.n_steps
+        for policy in policies:
+            world.restore(saved)
+            prng = np.random.default_rng(streams[policy])
+            q, where, secs = list(prefix), [], []
+            post = None  # the posterior of the current log: judged for quality, ranked on
+            for _ in range(n_selected):
+                log = world.log()
+                t0 = time.perf_counter()
+                if policy != "random" and post is None:  # after the operator move
+                    post = sample_posterior(log, gibbs, prng)
+                rank_post = None
+                if policy in rank_config:
+                    rank_post = sample_posterior(log, rank_config[policy], prng)
+                part = _choose(policy, world, log, post, rank_post, at_move.n_parts, prng)
+                if policy != "random":
+                    secs.append(time.perf_counter() - t0)
+                if part is None:
+                    rows["no_push"] += 1
+                    where.append(None)
+                else:
+                    gt = log.ground_truth[part]
+                    new_obj = gt is not None and bool(_is_new(gt, new))
+                    late = bool(log.born[part] >= t_move)
+                    where.append([new_obj, (not new_obj) and late, (not new_obj) and not late])
+                    world.push(part)
+                log = world.log()
+                post = sample_posterior(log, gibbs, prng)
+                q.append(quality(log, post.coassignment()))
+            rows["q"][policy], rows["where"][policy] = q, where
+            if policy != "random":
+                rows["select_s"][policy] = secs
+            if policy == "random":
+                gt = np.array([-1 if g is None else g for g in world.log().ground_truth])
+                rows["late_parts"] = int(np.sum((world.log().born >= t_move)
+                                                & (gt >= 0) & ~_is_new(gt, new)))
+    finally:
+        world.close()
+    return rows
+
+
 def run(args: argparse.Namespace) -> dict:
     if min(DEFAULT_TRIALS if args.trials is None else args.trials, args.random_pushes,
            args.selected_pushes, args.calibration_scenes, args.samples) < 1:
@@ -190,85 +276,59 @@ def run(args: argparse.Namespace) -> dict:
     if unknown or "random" not in policies or len(set(policies)) != len(policies):
         raise ValueError(f"--policies: distinct names from {', '.join(ALL_POLICIES)}, "
                          f"random among them (got {args.policies!r})")
+    if getattr(args, "grid", None):
+        raise ValueError("--grid: the selection bench has no grid (give its settings)")
     per_trial, new_of, cal_files = _trial_scenes(args)
     n_trials = len(per_trial) if per_trial else (args.trials or DEFAULT_TRIALS)
     started = time.perf_counter()
-    cal_ss, *trial_ss = np.random.SeedSequence(args.seed).spawn(n_trials + 1)
-    horizon = args.random_pushes + args.selected_pushes
+    runner.check_executor(getattr(args, "executor", "local"), getattr(args, "workers", None),
+                          getattr(args, "address", None))
+    cal_ss = np.random.SeedSequence(args.seed).spawn(1)[0]
     with tqdm(total=len(cal_files) or args.calibration_scenes, desc="rates", unit="scene") as bar:
         rates, mode_rates = _calibrate(args.world, args.calibration_scenes, 15, cal_ss, bar,
                                        [str(f) for f in cal_files] or None)
-    config = GibbsConfig(n_samples=args.samples, fixed_rates=rates)
-    rank_config = {"mi-map": GibbsConfig(n_samples=args.samples, fixed_rates=mode_rates),
-                   "mi-precise": GibbsConfig(n_samples=4 * args.samples, fixed_rates=rates),
-                   "mi-collapsed": GibbsConfig(n_samples=args.samples)}
-    q = {p: np.zeros((n_trials, horizon + 1)) for p in policies}
-    where = {p: np.full((n_trials, args.selected_pushes, 3), np.nan) for p in policies}
-    select_s: dict[str, list[float]] = {p: [] for p in policies if p != "random"}
-    late_parts = []
-    no_push = 0
-    bar = tqdm(total=n_trials * (args.random_pushes + len(policies) * args.selected_pushes),
-               desc="pushes", unit="push")
-    for trial, ss in enumerate(trial_ss):
-        world_ss, rng_ss, policy_ss = ss.spawn(3)
-        streams = dict(zip(ALL_POLICIES, policy_ss.spawn(len(ALL_POLICIES)), strict=True))
-        rng = np.random.default_rng(rng_ss)
-        scene = str(per_trial[trial]) if per_trial else "cluster3_far2"
-        new = new_of[per_trial[trial]] if per_trial else None
-        world = make_world(args.world, scene, world_ss, horizon)
-        try:
-            prefix = [quality(world.log(), sample_posterior(world.log(), config, rng).coassignment())]
-            for _ in range(args.random_pushes):
-                part = random_push(world.candidates(), rng) if len(world.candidates()) else None
-                if part is not None:  # else every object is out of reach: the log stands
-                    world.push(part)
-                log = world.log()
-                prefix.append(quality(log, sample_posterior(log, config, rng).coassignment()))
-                bar.update(1)
-            world.operator_move()
-            saved = world.save()
-            at_move = world.log()
-            t_move = at_move.n_steps
-            for policy in policies:
-                world.restore(saved)
-                prng = np.random.default_rng(streams[policy])
-                q[policy][trial, : len(prefix)] = prefix
-                post = None  # the posterior of the current log: judged for quality, ranked on
-                for k in range(args.selected_pushes):
-                    log = world.log()
-                    t0 = time.perf_counter()
-                    if policy != "random" and post is None:  # after the operator move
-                        post = sample_posterior(log, config, prng)
-                    rank_post = None
-                    if policy in rank_config:
-                        rank_post = sample_posterior(log, rank_config[policy], prng)
-                    part = _choose(policy, world, log, post, rank_post, at_move.n_parts, prng)
-                    if policy != "random":
-                        select_s[policy].append(time.perf_counter() - t0)
-                    if part is None:
-                        no_push += 1
-                    else:
-                        gt = log.ground_truth[part]
-                        new_obj = gt is not None and bool(_is_new(gt, new))
-                        late = bool(log.born[part] >= t_move)
-                        where[policy][trial, k] = [new_obj, (not new_obj) and late,
-                                                   (not new_obj) and not late]
-                        world.push(part)
-                    log = world.log()
-                    post = sample_posterior(log, config, prng)
-                    q[policy][trial, args.random_pushes + 1 + k] = quality(log, post.coassignment())
-                    bar.update(1)
-                if policy == "random":
-                    gt = np.array([-1 if g is None else g for g in world.log().ground_truth])
-                    late_parts.append(int(np.sum((world.log().born >= t_move)
-                                                 & (gt >= 0) & ~_is_new(gt, new))))
-        finally:
-            world.close()
-        _write_partial(args.out, trial + 1, policies, q, where)
-    bar.close()
-    scenes = _scenes_config(per_trial, cal_files, new_of)
-    return _report(args, policies, q, where, select_s, late_parts, no_push, rates, mode_rates,
-                   config, started, n_trials, scenes)
+    common = {"world": args.world, "policies": list(policies),
+              "random_pushes": args.random_pushes, "selected_pushes": args.selected_pushes,
+              "samples": args.samples, "rates": [float(x) for x in rates.as_array()],
+              "mode_rates": [float(x) for x in mode_rates.as_array()]}
+
+    def on_scene(k: int) -> dict:
+        if not per_trial:
+            return {"scene": "cluster3_far2"}
+        f = per_trial[k]  # a file's trial names the file and its content, and its new objects
+        return {"scene": str(f), "scene_sha1": scene_files.file_sha1(f),
+                "new_objects": new_of[f]}
+
+    def trials_at(point: dict) -> list[tuple[dict, int]]:
+        return [({**common, "index": k, **on_scene(k)}, args.seed) for k in range(n_trials)]
+
+    def aggregate(point: dict, outcomes: list[runner.Outcome], where_to: Path) -> dict:
+        horizon = args.random_pushes + args.selected_pushes
+        n = len(outcomes)
+        q = {p: np.zeros((n, horizon + 1)) for p in policies}
+        where = {p: np.full((n, args.selected_pushes, 3), np.nan) for p in policies}
+        select_s: dict[str, list[float]] = {p: [] for p in policies if p != "random"}
+        late_parts, no_push = [], 0
+        for t, o in enumerate(outcomes):
+            r = o.rows
+            for p in policies:
+                q[p][t] = r["q"][p]
+                for k, w in enumerate(r["where"][p]):
+                    if w is not None:
+                        where[p][t, k] = w
+                if p != "random":
+                    select_s[p] += r["select_s"][p]
+            late_parts.append(r["late_parts"])
+            no_push += r["no_push"]
+        gibbs, _ = _rank_configs(args.samples, rates, mode_rates)
+        return _report(args, policies, q, where, select_s, late_parts, no_push, rates,
+                       mode_rates, gibbs, started, n,
+                       _scenes_config(per_trial, cal_files, new_of))
+
+    spec = {"world": args.world, "seed": args.seed, "trials": n_trials, **common}
+    return runner.sweep(args, experiment="selection", ref="benchmarks.selection:trial",
+                        spec=spec, params=GRID, trials_at=trials_at, aggregate=aggregate,
+                        out=Path(args.out))
 
 
 def _scenes_config(per_trial: list, cal_files: list, new_of: dict) -> dict:
@@ -286,16 +346,6 @@ def _scenes_config(per_trial: list, cal_files: list, new_of: dict) -> dict:
     if cal_files:
         cfg["calibration_scene_files"] = scene_files.describe(cal_files)
     return cfg
-
-
-def _write_partial(out: Path, done: int, policies, q, where) -> None:
-    """The trials done so far (a long run can be read before it ends)."""
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "selection-partial.json").write_text(json.dumps({
-        "trials_done": done,
-        "quality": {p: q[p][:done].tolist() for p in policies},
-        "where": {p: where[p][:done].tolist() for p in policies},
-    }))
 
 
 def _report(args, policies, q, where, select_s, late_parts, no_push, rates, mode_rates,

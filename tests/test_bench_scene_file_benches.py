@@ -67,7 +67,8 @@ def test_selection_on_a_scene_file_names_the_file_and_its_new_objects(tmp_path, 
     out = tmp_path / "sel"
     rc = main(["bench", "selection", "--scene-file", str(trial_file),
                "--calibration-scene-file", str(cal_file), "--random-pushes", "2",
-               "--selected-pushes", "1", "--samples", "50", "--out", str(out)])
+               "--selected-pushes", "1", "--samples", "50", "--workers", "1",
+               "--sweep-db", str(tmp_path / "s.db"), "--out", str(out)])
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
     cfg = res["config"]
@@ -83,8 +84,7 @@ def test_selection_on_a_scene_file_names_the_file_and_its_new_objects(tmp_path, 
     for p in ("mi", "random"):
         assert len(res["curves"][p]["mean"]) == 2 + 1 + 1
         assert 0.0 <= res["figures"][f"{p}/share_on_new"] <= 1.0
-    partial = json.loads((out / "selection-partial.json").read_text())
-    assert partial["trials_done"] == 1
+    assert res["sweep"]["trials"] == 1 and res["sweep"]["ran"] == 1
 
 
 def test_selection_refuses_a_file_without_operator_moves_and_overlaps(tmp_path, capsys) -> None:

@@ -28,10 +28,11 @@ def test_mi_bench_bad_input_is_exit_2(capsys):
 
 
 def test_selection_bench_policies_smoke(tmp_path, capsys):
-    code = main(["bench", "selection", "--world", "synthetic", "--trials", "2",
+    argv = ["bench", "selection", "--world", "synthetic", "--trials", "2",
                  "--calibration-scenes", "1", "--random-pushes", "4", "--selected-pushes", "3",
                  "--samples", "60", "--policies", "mi,random,mi-born-before,mi-all-seen",
-                 "--out", str(tmp_path)])
+                 "--workers", "1", "--sweep-db", str(tmp_path / "s.db"), "--out", str(tmp_path)]
+    code = main(argv)
     res = json.loads(capsys.readouterr().out)
     assert code == 0
     f = res["figures"]
@@ -41,5 +42,10 @@ def test_selection_bench_policies_smoke(tmp_path, capsys):
         shares = [f[f"{p}/share_on_new"], f[f"{p}/share_on_old_new_parts"],
                   f[f"{p}/share_on_old_parts"]]
         assert abs(sum(shares) - 1) < 1e-6
-    assert (tmp_path / "selection-partial.json").exists()
+    assert res["sweep"]["ran"] == 2
+    # the trials are kept as they finish: the same run again reuses them and agrees
+    assert main(argv) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["sweep"]["reused"] == 2 and again["sweep"]["ran"] == 0
+    assert again["curves"] == res["curves"]
     assert main(["bench", "selection", "--policies", "mi,bogus"]) == 2
