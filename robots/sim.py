@@ -132,6 +132,14 @@ class PybulletRobot:
                 self._links.append((k, body, link))
         self._link_index = {(b, lk): i for i, (_, b, lk) in enumerate(self._links)}
         self._settle(0.5)
+        # A model that rocks or rolls (the duck at 0.8 rad/s, a ball) still moves after half a
+        # second: the first observation would catch it mid-swing and the first push would see
+        # it "moved". Catalogue scenes are at rest by then (under 3 mm/s and 0.05 rad/s on 110
+        # benchmark scenes), so they take no extra step.
+        for _ in range(25):
+            if self._at_rest():
+                break
+            self._settle(0.1)
 
     def _texture(self, obj: ObjectSpec, link: int = -1) -> int:
         """The texture of one link of the object (-1 the base; every link has its own)."""
@@ -417,6 +425,15 @@ class PybulletRobot:
         pb.stepSimulation(physicsClientId=self._cid)
         self._time += _DT
 
+    def _at_rest(self, speed: float = 0.01, turn: float = 0.1) -> bool:
+        """Whether every object moves slower than `speed` m/s and turns slower than `turn`
+        rad/s."""
+        for body in self._bodies:
+            v, w = pb.getBaseVelocity(body, physicsClientId=self._cid)
+            if np.linalg.norm(v) > speed or np.linalg.norm(w) > turn:
+                return False
+        return True
+
     def _settle(self, seconds: float) -> None:
         q = self.joint_positions()
         pb.setJointMotorControlArray(self._arm, self._joints, pb.POSITION_CONTROL,
@@ -550,6 +567,14 @@ class PybulletRobot:
         self._links = [(k, new if k == index else b, lk) for k, b, lk in self._links]
         self._link_index = {(b, lk): i for i, (_, b, lk) in enumerate(self._links)}
         self._settle(0.5)
+        # A model that rocks or rolls (the duck at 0.8 rad/s, a ball) still moves after half a
+        # second: the first observation would catch it mid-swing and the first push would see
+        # it "moved". Catalogue scenes are at rest by then (under 3 mm/s and 0.05 rad/s on 110
+        # benchmark scenes), so they take no extra step.
+        for _ in range(25):
+            if self._at_rest():
+                break
+            self._settle(0.1)
 
     def operator_move(self) -> bool:
         """Apply the scene's next scripted operator move; False when none is left."""

@@ -135,3 +135,23 @@ def test_two_copies_of_one_model_get_prints_of_their_own() -> None:
                                     {"urdf": "jenga/jenga.urdf", "x": 0.60, "y": -0.10}]})
     a, b = spec.objects
     assert a.model == b.model and a.name != b.name  # the seeded print is drawn from the name
+
+
+def test_models_that_rock_are_at_rest_before_the_first_observation() -> None:
+    """The duck rocks at about 0.8 rad/s half a second after it is placed: the scene settles
+    until every object is at rest (a catalogue scene, at rest by then, takes no extra step)."""
+    import pybullet as pb
+
+    root = Path(__file__).resolve().parents[2] / "benchmarks" / "scenes" / "textured-report"
+    duck = SimEpisode(str(root / "textured-report-1.json"), 0)
+    plain = SimEpisode("cluster4", 0)
+    try:
+        robot = duck.robot
+        for body in robot._bodies:
+            v, w = pb.getBaseVelocity(body, physicsClientId=robot._cid)
+            assert np.linalg.norm(v) < 0.01 and np.linalg.norm(w) < 0.1
+        assert robot._time > 0.5 + 1e-9  # it needed more than the first half second
+        assert abs(plain.robot._time - 0.5) < 1e-6
+    finally:
+        duck.close()
+        plain.close()
