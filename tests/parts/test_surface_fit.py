@@ -192,9 +192,10 @@ def test_surface_fit_settings_are_checked() -> None:
 
 
 def test_a_pushed_duck_is_seen_moving_with_the_fallback_and_lost_without(tmp_path) -> None:
-    """pybullet_data's duck with a seeded print, pushed: it turns much of its print away, so
-    the key point rules lose many of its parts; its surface still shows where it went. A tea
-    tin 20 cm away is seen still either way."""
+    """pybullet_data's duck with a seeded print, pushed at each of its parts in turn (from the
+    same settled start): it turns much of its print away, so the key point rules lose most of
+    its parts; its surface still shows where it went. A tea tin 20 cm away is seen still
+    throughout."""
     import json
 
     from robots.episodes.segmentation import SimEpisode
@@ -205,22 +206,28 @@ def test_a_pushed_duck_is_seen_moving_with_the_fallback_and_lost_without(tmp_pat
         "objects": [{"urdf": "duck_vhacd.urdf", "x": 0.52, "y": 0.06, "yaw": 0.3,
                      "texture": "auto"},
                     {"catalogue": "tea_tin", "x": 0.55, "y": -0.16, "yaw": 0.0}]}))
-    seen_moving = {}
+    seen_moving: dict[bool, list[float]] = {True: [], False: []}
     for on in (True, False):
-        ep = SimEpisode(str(scene), seed=0, tracker=TrackerConfig(surface_fit=on))
-        try:
-            ep.reset()
-            gt = np.asarray(ep.ground_truth())
-            view = ep.parts()
-            duck = [i for i in np.flatnonzero(gt == 0) if view.plans[i] is not None]
-            before = ep.robot.link_poses()[ep.robot.link_object == 0][:, :3, 3]
-            out = ep.push(view.plans[duck[0]])
-            after = ep.robot.link_poses()[ep.robot.link_object == 0][:, :3, 3]
-            assert np.linalg.norm(after - before, axis=1).max() > 0.03  # the duck moved
-            o = np.asarray(out.observed)[: len(gt)]
-            assert not np.any(o[gt == 1] == 1) and np.any(o[gt == 1] == 0)  # the tin stood
-            seen_moving[on] = float(np.mean(o[gt == 0] == 1))
-        finally:
-            ep.close()
-    assert seen_moving[True] >= 0.8, seen_moving
-    assert seen_moving[True] > seen_moving[False], seen_moving  # the fallback finds what they lose
+        k = 0
+        while True:
+            ep = SimEpisode(str(scene), seed=0, tracker=TrackerConfig(surface_fit=on))
+            try:
+                ep.reset()
+                gt = np.asarray(ep.ground_truth())
+                view = ep.parts()
+                duck = [i for i in np.flatnonzero(gt == 0) if view.plans[i] is not None]
+                if k >= len(duck):
+                    break
+                before = ep.robot.link_poses()[ep.robot.link_object == 0][:, :3, 3]
+                out = ep.push(view.plans[duck[k]])
+                after = ep.robot.link_poses()[ep.robot.link_object == 0][:, :3, 3]
+                assert np.linalg.norm(after - before, axis=1).max() > 0.03  # the duck moved
+                o = np.asarray(out.observed)[: len(gt)]
+                assert not np.any(o[gt == 1] == 1) and np.any(o[gt == 1] == 0)  # the tin stood
+                seen_moving[on].append(float(np.mean(o[gt == 0] == 1)))
+            finally:
+                ep.close()
+            k += 1
+    assert len(seen_moving[True]) >= 3, seen_moving
+    with_fit, without = np.mean(seen_moving[True]), np.mean(seen_moving[False])
+    assert with_fit >= 0.5 and with_fit > without + 0.3, seen_moving  # it finds what they lose
