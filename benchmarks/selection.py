@@ -276,8 +276,7 @@ def run(args: argparse.Namespace) -> dict:
     if unknown or "random" not in policies or len(set(policies)) != len(policies):
         raise ValueError(f"--policies: distinct names from {', '.join(ALL_POLICIES)}, "
                          f"random among them (got {args.policies!r})")
-    if getattr(args, "grid", None):
-        raise ValueError("--grid: the selection bench has no grid (give its settings)")
+    runner.parse_grid(getattr(args, "grid", []) or [], GRID)  # refused now, not after calibrating
     per_trial, new_of, cal_files = _trial_scenes(args)
     n_trials = len(per_trial) if per_trial else (args.trials or DEFAULT_TRIALS)
     started = time.perf_counter()

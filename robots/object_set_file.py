@@ -40,7 +40,7 @@ import numpy as np
 from core.recognition.library import check_name
 from robots.recognition_objects import ObjectSpec, Panel
 from robots.scene import Model
-from robots.scene_file import model_file, resolve_model
+from robots.scene_file import model_file, read_json_file, resolve_model
 
 FORMAT = "nudge.object-set/1"
 #: the largest extent (metres) of a held model: the head camera sees about 0.18 m at the object
@@ -235,12 +235,7 @@ def load_object_set(path: str | Path) -> ObjectSet:
     """Read and check an object-set file; ObjectSetError (a ValueError) naming the file and
     the field."""
     p = Path(path).expanduser()
-    try:
-        obj = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise ObjectSetError(f"no such object-set file: {p}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ObjectSetError(f"{p}: not a JSON object-set file ({exc})") from None
+    obj = read_json_file(p, "object-set", ObjectSetError)
     try:
         return parse_object_set(obj, p.resolve().parent)
     except ObjectSetError as exc:

@@ -263,15 +263,21 @@ def _inside(points: np.ndarray, p: Placement) -> bool:
                        & (np.abs(local[:, 1]) < width / 2 - INSIDE_M)))
 
 
+def read_json_file(p: Path, what: str, error: type[ValueError]) -> Any:
+    """The JSON document in file `p`; `error` (one line, naming the file) when it is missing
+    or not JSON. `what` names the kind of file ("scene", "object-set")."""
+    try:
+        return json.loads(p.read_text())
+    except FileNotFoundError:
+        raise error(f"no such {what} file: {p}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise error(f"{p}: not a JSON {what} file ({exc})") from None
+
+
 def load_scene_file(path: str | Path, config: RobotConfig | None = None) -> SceneSpec:
     """Read and check a scene file; SceneFileError (a ValueError) naming the file and field."""
     p = Path(path)
-    try:
-        obj = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise SceneFileError(f"no such scene file: {p}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SceneFileError(f"{p}: not a JSON scene file ({exc})") from None
+    obj = read_json_file(p, "scene", SceneFileError)
     try:
         return parse_scene(obj, p.resolve().parent, config)
     except SceneFileError as exc:

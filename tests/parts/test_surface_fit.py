@@ -14,22 +14,10 @@ from core.parts.cloud import View
 from core.parts.keypoints import detect
 from core.parts.surface_fit import SurfaceFitConfig, Target, fit_surface, yaw_starts
 from core.parts.tracker import PartTracker, TrackerConfig
+from robots.sim import look_at
 
 GREY = (128, 128, 128)
 K = np.array([[200.0, 0.0, 80.0], [0.0, 200.0, 60.0], [0.0, 0.0, 1.0]])
-
-
-def _look_at(eye: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """T_robot_camera of an OpenCV camera (z forward, y down) at `eye` looking at `at`."""
-    z = at - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.c_[x, y, z]
-    T[:3, 3] = eye
-    return T
 
 
 def _yaw(a: float) -> np.ndarray:
@@ -64,7 +52,7 @@ def _render(boxes: list[tuple[np.ndarray, np.ndarray, float]], T: np.ndarray,
 def _views(boxes: list[tuple[np.ndarray, np.ndarray, float]]) -> list[View]:
     at = np.array([0.5, 0.0, 0.03])
     eyes = [np.array([0.5, -0.35, 0.4]), np.array([0.2, 0.1, 0.4]), np.array([0.75, 0.2, 0.4])]
-    return [_render(boxes, _look_at(e, at)) for e in eyes]
+    return [_render(boxes, look_at(e, at)) for e in eyes]
 
 
 def _box(x: float, y: float, yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray, float]:

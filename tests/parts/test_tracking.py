@@ -377,6 +377,16 @@ def test_older_key_points_find_a_part_its_latest_do_not(apart_scene: PybulletRob
         robot.restore_state(saved)
 
 
+def _turn_box(robot: PybulletRobot, pivot: np.ndarray, link: int, degrees: float) -> None:
+    """Turn object 0 (the shoe box, yaw 0.2 rad in `apart_scene`) by `degrees` about the
+    table point `pivot`; `link` is the box's link (for its pose)."""
+    base = robot.link_poses()[link][:2, 3]
+    turn = np.radians(degrees)
+    c, s = np.cos(turn), np.sin(turn)
+    x, y = pivot + np.array([[c, -s], [s, c]]) @ (base - pivot)
+    robot.move_object(0, float(x), float(y), 0.2 + turn)
+
+
 def test_a_part_turned_in_place_moved(apart_scene: PybulletRobot) -> None:
     """Rotation rule: the shoe box turned by 25 degrees about one of its parts leaves that
     part's centre where it was (< 3 cm), so the displacement rule alone calls it still; with
@@ -391,12 +401,7 @@ def test_a_part_turned_in_place_moved(apart_scene: PybulletRobot) -> None:
                                     robot.link_object)
         on0 = np.flatnonzero(objs == 0)
         j = int(on0[np.argmax([len(tracker.part_keypoints[i]) for i in on0])])
-        pivot = tracker.centres[j, :2].copy()
-        base = robot.link_poses()[links[j]][:2, 3]
-        turn = np.radians(25.0)
-        c, s = np.cos(turn), np.sin(turn)
-        x, y = pivot + np.array([[c, -s], [s, c]]) @ (base - pivot)
-        robot.move_object(0, float(x), float(y), 0.2 + turn)
+        _turn_box(robot, tracker.centres[j, :2].copy(), links[j], 25.0)
         views = _views(robot.observe())
         state = tracker.save()
         plain = PartTracker.load({**state, "config": {**state["config"], "move_rotation": 0.0,
@@ -429,12 +434,8 @@ def test_the_parts_of_one_turn_decide_together(apart_scene: PybulletRobot) -> No
         ends = tracker.centres[on0, :2]
         far = np.linalg.norm(ends[:, None] - ends[None], axis=2)
         a, _ = np.unravel_index(np.argmax(far), far.shape)
-        pivot = ends[a].copy()  # one end of the box: the other end swings furthest
-        base = robot.link_poses()[links[on0[a]]][:2, 3]
-        turn = np.radians(8.0)
-        c, s = np.cos(turn), np.sin(turn)
-        x, y = pivot + np.array([[c, -s], [s, c]]) @ (base - pivot)
-        robot.move_object(0, float(x), float(y), 0.2 + turn)
+        # about one end of the box: the other end swings furthest
+        _turn_box(robot, ends[a].copy(), links[on0[a]], 8.0)
         views = _views(robot.observe())
         state = tracker.save()
         alone = PartTracker.load({**state, "config": {**state["config"],
