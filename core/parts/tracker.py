@@ -92,6 +92,18 @@ class TrackerConfig:
             (15 scenes, r = 6 cm) after 15 pushes: 0.79 -> 0.89, with the simulator's true
             movement 0.83 -> 0.93. 5 degrees was better early (push 5: 0.84 against 0.80)
             but saw a box nudged by 4.6 degrees moving (its fits said 5.1-5.8).
+        turn_support: a turn counts (`move_rotation`) only when the fit that turned the part
+            rests on at least this many key-point inliers: its own fit's, its segment fit's,
+            or, for a part re-found where a nearby fit says it went, that fit's. A surface fit
+            (plain objects, no key points) always counts. 0 (default): every turn counts. The
+            rotation of a fit on 10-16 key points is noisy by 5-12 degrees: in scene 14 of
+            `nudge bench pipeline --seed 0` a tissue box nudged by 2 cm and 5 degrees (its
+            top's fits on 150-270 inliers said 4.6-5.7) had its side faces' parts "turned" by
+            10.5-17 degrees and so moved, the rest still, and the sampler cut it in two for
+            six pushes; at 20 those parts are still. Not the default: on the tune scenes
+            (`--seed 1`, 15 x 15) it changed nothing beyond the noise (gibbs after 15 pushes
+            0.886 -> 0.877, after 9 0.889 -> 0.881; false movement 5.4% -> 5.2%, missed
+            1.2% -> 1.5%).
         ransac_iterations, inlier_threshold, min_inliers, inlier_fraction: RANSAC (Sec. III-B:
             100 iterations, accept at >= max(6, 1/4 of the matches)).
         ratio: Lowe's ratio for descriptor matching.
@@ -148,6 +160,7 @@ class TrackerConfig:
     min_part_points: int = 40
     move_threshold: float = 0.03
     move_rotation: float = 10.0
+    turn_support: int = 0
     ransac_iterations: int = 100
     inlier_threshold: float = 0.01
     min_inliers: int = 6
@@ -184,6 +197,8 @@ class TrackerConfig:
             raise ValueError("move_threshold and inlier_threshold must be positive")
         if not 0 <= self.move_rotation < 180:
             raise ValueError("move_rotation must be in [0, 180) degrees (0 = off)")
+        if not (isinstance(self.turn_support, int) and self.turn_support >= 0):
+            raise ValueError("turn_support must be a whole number >= 0")
         if self.ransac_iterations < 1 or self.min_inliers < 3:
             raise ValueError("RANSAC needs >= 1 iteration and >= 3 inliers")
         if self.model_steps < 1:
@@ -342,6 +357,8 @@ class PartTracker:
         prev_segment = self.part_segment.copy()
         centres_before = self.centres[:n_old].copy()
         moves: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # key-point inliers behind each move's turn (None: a surface fit), for `_moved`
+        self._support: dict[int, int | None] = {}
         unfound: set[int] = set()
         if n_old and rng is not None and len(kps):
             kp_tree = cKDTree(kps.points)
@@ -403,16 +420,20 @@ class PartTracker:
                           np.r_[rot, np.full(n_new, np.nan)],
                           np.r_[n_match, pad], np.r_[n_inl, pad])
 
-    def _moved(self, i: int, displacement: float, R: np.ndarray) -> bool:
+    def _moved(self, i: int, displacement: float, R: np.ndarray,
+               support: int | None = None) -> bool:
         """The moved/still decision of part i's accepted transform: the centre displaced by
         more than `move_threshold` (the paper), or the part turned by more than
         `move_rotation` while its kept surface is no longer where it was (the rotation of a
         fit on a few key points is noisy by a few degrees; a part that did not move is still
-        there, print and all)."""
+        there, print and all) and the fit rests on at least `turn_support` key-point inliers
+        (`support`; None: a surface fit, which always counts)."""
         cfg = self.config
         if displacement > cfg.move_threshold:
             return True
         if not cfg.move_rotation > 0 or rotation_degrees(R) <= cfg.move_rotation:
+            return False
+        if support is not None and support < cfg.turn_support:
             return False
         pts, rgb = self.part_surface[i]
         return len(pts) < 10 or not self._surface_there(self._cloud, pts, rgb)
@@ -479,7 +500,7 @@ class PartTracker:
         n_inl[i] = fit.n_inliers
         c_new = fit.apply(self.centres[i])  # the paper's transform
         disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
-        observed[i] = 1 if self._moved(int(i), disp[i], R_ls) else 0
+        observed[i] = 1 if self._moved(int(i), disp[i], R_ls, fit.n_inliers) else 0
         if observed[i] == 1 and not recent:
             # Found again after being lost: it moved, but not necessarily now.
             observed[i] = -1
@@ -488,6 +509,7 @@ class PartTracker:
         # 3-point sample; the moved/still decision above is the paper's).
         self._carry(i, R_ls, t_ls)
         moves[i] = (R_ls, t_ls)
+        self._support[i] = fit.n_inliers
         confirmed[i] = True
 
     def _ransac(self, P: np.ndarray, Q: np.ndarray, pairs: np.ndarray,
@@ -539,11 +561,12 @@ class PartTracker:
             for i in on_s:
                 c_new = fit.apply(self.centres[i])
                 disp[i] = float(np.linalg.norm(c_new - self.centres[i]))
-                observed[i] = 1 if self._moved(int(i), disp[i], R_ls) else 0
+                observed[i] = 1 if self._moved(int(i), disp[i], R_ls, fit.n_inliers) else 0
                 n_match[i], n_inl[i] = len(pairs), fit.n_inliers
                 self.last_seen[i] = self.n_steps
                 self._carry(int(i), R_ls, t_ls)
                 moves[int(i)] = (R_ls, t_ls)
+                self._support[int(i)] = fit.n_inliers
                 confirmed[i] = True
         return unfound
 
@@ -638,11 +661,13 @@ class PartTracker:
                     continue
                 c_new = R @ c + t
                 disp[i] = float(np.linalg.norm(c_new - c))
-                moved = self._moved(int(i), disp[i], R)
+                # the turn is the proposing fit's, refined: as well supported as that fit
+                moved = self._moved(int(i), disp[i], R, self._support.get(int(j)))
                 observed[i] = (1 if recent[i] else -1) if moved else 0
                 self.last_seen[i] = self.n_steps
                 self._carry(int(i), R, t)
                 moves[int(i)] = (R, t)
+                self._support[int(i)] = self._support.get(int(j))
                 confirmed[i] = True
                 break
 
@@ -708,6 +733,7 @@ class PartTracker:
             self.last_seen[i] = self.n_steps
             self._carry(i, R, t)
             moves[i] = (R, t)
+            self._support[i] = None
             confirmed[i] = True
 
         n_moves = len(moves)

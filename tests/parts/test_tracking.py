@@ -170,6 +170,8 @@ def test_config_validation() -> None:
         TrackerConfig(min_inliers=2)
     with pytest.raises(ValueError):
         TrackerConfig(move_rotation=-1.0)
+    with pytest.raises(ValueError, match="turn_support"):
+        TrackerConfig(turn_support=-1)
     with pytest.raises(ValueError):
         PartTracker().step([], np.random.default_rng(0))
 
@@ -469,3 +471,40 @@ def test_a_fit_turned_by_noise_on_a_still_part_is_still(apart_scene: PybulletRob
     assert r.displacement[j] < 0.03
     assert r.observed[j] == 0
     assert np.all(r.observed <= 0)
+
+
+def test_a_turn_on_few_key_points_does_not_count(apart_scene: PybulletRobot) -> None:
+    """Turn support: the tissue box slid by 2 cm (under the 3 cm rule), not turned. One part
+    of it keeps 10 of its key points, turned by 12 degrees about their centre (a fit on that
+    few is that noisy): its fit turns it by about 12 degrees on under 20 inliers. With
+    `turn_support` 20 that turn does not count and the part is still, as the rest of the
+    box; with every turn counting (0, the default) it is "moved" and the box cut in two."""
+    robot = apart_scene
+    saved = robot.save_state()
+    try:
+        tracker = PartTracker(TrackerConfig(turn_support=20))
+        tracker.first(_views(robot.observe()))
+        _, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
+                                robot.link_object)
+        on2 = np.flatnonzero(objs == 2)
+        j = int(on2[np.argmax([len(tracker.part_keypoints[i]) for i in on2])])
+        pk = tracker.part_keypoints[j].take(np.arange(10))
+        tracker.part_kp_step[j] = tracker.part_kp_step[j][:10]
+        a = np.radians(12.0)
+        Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0],
+                       [0.0, 0.0, 1.0]])
+        c = pk.points.mean(axis=0)
+        tracker.part_keypoints[j] = type(pk)((pk.points - c) @ Rz.T + c, pk.descriptors,
+                                             pk.view)
+        robot.move_object(2, 0.74, 0.0, 1.4)
+        views = _views(robot.observe())
+        state = tracker.save()
+        every = PartTracker.load({**state, "config": {**state["config"], "turn_support": 0}})
+        r = tracker.step(views, np.random.default_rng(0))
+        r_every = every.step(views, np.random.default_rng(0))
+        assert r.displacement[j] < 0.03 and r.rotation[j] > 10.0 and r.n_inliers[j] < 20
+        assert r_every.observed[j] == 1
+        assert r.observed[j] == 0
+        assert np.all(r.observed[on2] <= 0) and np.any(r.observed[on2] == 0)
+    finally:
+        robot.restore_state(saved)
