@@ -698,7 +698,7 @@ class Viewer:
             k = max(1, len(snap.recognition.get("objects") or []))
             width = max(0.4, (k + 1) * SPHERE_SPACING)
             target = np.array([0.0, 0.0, SPHERE_ROW_Z / 2])
-            eye = target + width * np.array([0.55, -0.35, 0.25])
+            eye = target + width * np.array([0.7, -0.2, 0.3])
         self.server.initial_camera.look_at = _xyz(target)
         self.server.initial_camera.position = _xyz(eye)
         if self._framed != snap.session_id:
