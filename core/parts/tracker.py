@@ -148,6 +148,18 @@ class TrackerConfig:
             (`min_part_keypoints` applies only without the fallback), and `surface_check`
             counts only points that land on a current point of their colour.
         surface_fit_fraction, surface_fit_yaw: see `surface_fit`.
+        anchor_by_surface: a part found now is re-anchored on the current surface segment
+            that most of its kept surface, carried by its fit, lands on (within
+            `inlier_threshold`; at least `surface_check` of it must land), not on the segment
+            of the cloud point nearest its centre.
+            A part's centre is the centroid of a patch, often at an object's edge; carried
+            there, the nearest point may be on the object it touches, and the part moved to
+            that object for good (a book's part re-anchored on the sponge beside it after a
+            60-inlier fit). Without a landing surface, the nearest point decides as before.
+            Chosen on `nudge bench pipeline --seed 1` (15 x 15 random pushes): gibbs after
+            12 / 15 pushes 0.871 / 0.886 -> 0.890 / 0.904, its smallest lead over pairwise
+            from push 3 on +0.022 -> +0.046; false / missed movement 5.4% / 1.2% -> 4.5% /
+            0.6%; objects seen partly moved in a push, not so in the truth, 99 -> 58 of 884.
         motion_consensus: parts whose accepted transforms are one rigid motion (turned alike
             to within `consensus_rotation` degrees, agreeing on the part's centre to within
             `inlier_threshold`) are moved together when one of them moved by the rules above
@@ -189,6 +201,7 @@ class TrackerConfig:
     surface_fit_yaw: float = 25.0
     motion_consensus: bool = True
     consensus_rotation: float = 3.0
+    anchor_by_surface: bool = True
 
     def __post_init__(self) -> None:
         if not self.radius > 0 or (self.grid is not None and not self.grid > 0):
@@ -222,6 +235,8 @@ class TrackerConfig:
             d["surface_fit"] = False
         if "motion_consensus" not in d:
             d["motion_consensus"] = False  # saved before parts decided together
+        if "anchor_by_surface" not in d:
+            d["anchor_by_surface"] = False  # saved before parts were anchored by their surface
         seg = d.pop("segments", {})
         return cls(**d, segments=None if seg is None else SegmentConfig(**seg))
 
@@ -858,10 +873,10 @@ class PartTracker:
             out.append(pv)
         return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
 
-    def _members(self, cloud: Cloud, seg: np.ndarray, centre: np.ndarray
-                 ) -> tuple[np.ndarray, int]:
-        """Cloud indices of the part at `centre` (within r, on the centre's segment) and that
-        segment (-1 when the part is not visible)."""
+    def _members(self, cloud: Cloud, seg: np.ndarray, centre: np.ndarray,
+                 segment: int = -1) -> tuple[np.ndarray, int]:
+        """Cloud indices of the part at `centre` (within r, on `segment`, else on the centre's
+        segment) and that segment (-1 when the part is not visible)."""
         cfg = self.config
         tree = self._tree
         if len(cloud) == 0 or tree is None:
@@ -870,7 +885,7 @@ class PartTracker:
         if d > cfg.visible_distance:
             return np.zeros(0, np.int64), -1
         idx = np.asarray(tree.query_ball_point(centre, cfg.radius), np.int64)
-        s = int(seg[nearest])
+        s = int(seg[nearest]) if segment < 0 else segment
         if cfg.segments is not None:
             idx = idx[seg[idx] == s]
         return np.sort(idx), s
@@ -880,7 +895,8 @@ class PartTracker:
         cfg = self.config
         out: dict[int, np.ndarray] = {}
         for i in parts:
-            idx, s = self._members(cloud, seg, self.centres[i])
+            idx, s = self._members(cloud, seg, self.centres[i],
+                                   self._landing_segment(seg, int(i)))
             self.part_segment[i] = s
             if s < 0:
                 continue
@@ -907,6 +923,22 @@ class PartTracker:
             if np.linalg.norm(n) > 1e-9:
                 self.normals[i] = n / np.linalg.norm(n)
         return out
+
+    def _landing_segment(self, seg: np.ndarray, i: int) -> int:
+        """With `anchor_by_surface`, the current segment that most of part i's kept surface
+        (as its fit carried it) lands on, within `inlier_threshold`; -1 (the nearest point
+        decides) when less than `surface_check` of it lands anywhere, or when off."""
+        cfg = self.config
+        if not cfg.anchor_by_surface or cfg.segments is None or self._tree is None:
+            return -1
+        pts = self.part_surface[i][0]
+        if len(pts) < 10:
+            return -1
+        d, j = self._tree.query(pts, distance_upper_bound=cfg.inlier_threshold)
+        on = np.isfinite(d)
+        if not on.any() or on.mean() < cfg.surface_check:
+            return -1
+        return int(np.bincount(seg[j[on]]).argmax())
 
     def _kp_members(self, kps: Keypoints, kp_seg: np.ndarray, centre: np.ndarray,
                     s: int) -> np.ndarray:

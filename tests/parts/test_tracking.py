@@ -13,6 +13,7 @@ from core.parts.push_planning import plan_push
 from core.parts.tracker import PartTracker, TrackerConfig
 from core.parts.truth import part_links
 from robots.config import RobotConfig
+from robots.episodes.segmentation import SimEpisode
 from robots.scene import Placement, SceneSpec
 from robots.sim import PybulletRobot
 
@@ -508,3 +509,27 @@ def test_a_turn_on_few_key_points_does_not_count(apart_scene: PybulletRobot) -> 
         assert np.all(r.observed[on2] <= 0) and np.any(r.observed[on2] == 0)
     finally:
         robot.restore_state(saved)
+
+
+def test_a_part_carried_to_an_edge_stays_on_its_own_object() -> None:
+    """Anchor by surface: in scene 9 of `nudge bench pipeline --seed 0` (sponge, book, jam jar
+    and toy block touching) the first two pushes (the plans of parts 11 and 9) carry a part of
+    the book and one of the toy block to where the cloud point nearest their centre is on the
+    object beside them. Re-anchored on that point's segment, they go over to the neighbour for
+    good; re-anchored where their carried surface lands, every part found stays on the object
+    it was born on."""
+    hopped = {}
+    for on in (True, False):
+        ep = SimEpisode("cluster4", 9, tracker=TrackerConfig(anchor_by_surface=on))
+        try:
+            ep.reset()
+            for part in (11, 9):
+                ep.push(ep.parts().plans[part])
+            p = ep.tracker.last
+            _, now, _ = part_links(p.members, p.cloud.labels, ep.robot.link_object)
+            birth = np.array([-1 if g is None else int(g) for g in ep.ground_truth()])
+            birth = birth[: len(now)]
+            hopped[on] = int(np.sum((now >= 0) & (birth >= 0) & (now != birth)))
+        finally:
+            ep.close()
+    assert hopped[False] >= 1 and hopped[True] == 0, hopped
