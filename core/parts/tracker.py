@@ -875,8 +875,9 @@ class PartTracker:
 
     def _members(self, cloud: Cloud, seg: np.ndarray, centre: np.ndarray,
                  segment: int = -1) -> tuple[np.ndarray, int]:
-        """Cloud indices of the part at `centre` (within r, on `segment`, else on the centre's
-        segment) and that segment (-1 when the part is not visible)."""
+        """Cloud indices of the part at `centre` (within r, on `segment` if it has points there,
+        else on the segment of the point nearest the centre) and that segment (-1 when the part
+        is not visible)."""
         cfg = self.config
         tree = self._tree
         if len(cloud) == 0 or tree is None:
@@ -885,7 +886,9 @@ class PartTracker:
         if d > cfg.visible_distance:
             return np.zeros(0, np.int64), -1
         idx = np.asarray(tree.query_ball_point(centre, cfg.radius), np.int64)
-        s = int(seg[nearest]) if segment < 0 else segment
+        s = int(seg[nearest])
+        if segment >= 0 and np.any(seg[idx] == segment):
+            s = segment
         if cfg.segments is not None:
             idx = idx[seg[idx] == s]
         return np.sort(idx), s
