@@ -29,6 +29,12 @@ At `--samples` (200, the dashboard's) posterior samples with J = K = 100, and at
   own noise, which the SE leaves out);
 - `seconds_per_ranking`: the dashboard's ranking of every part of a synthetic log of
   `--parts` (100) parts after 15 pushes, 200 samples, J = K = 100, median of `--repeats`.
+
+The exact values and the scores of every (case, seed, setting) are trials of the sweep
+runner (`benchmarks.runner`: `--workers`, `--executor ray`, kept in the sweep store as they
+finish, so a stopped run resumes; `--grid samples=100,200,400` compares the dashboard's
+setting; each point computes its own reference, so `--reference-samples 0` leaves the costly
+part out). The timing runs in this process, after the trials.
 """
 
 from __future__ import annotations
@@ -38,8 +44,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
+from benchmarks import runner
 from benchmarks.report import summary
 from core.segmentation.belief import STREAM_MI, STREAM_POSTERIOR, stream
 from core.segmentation.exact import exact_mutual_informations
@@ -52,6 +58,8 @@ from core.segmentation.synthetic import SyntheticConfig, SyntheticScene
 
 #: rates the fixed-rate cases are generated and scored with (Sec. IV-C fixes them to MAP values)
 FIXED = Rates(0.85, 0.05, 0.95, 0.03)
+#: what --grid may sweep: the dashboard's setting (posterior samples, with J = K = 100)
+GRID = {"samples": int}
 N = None
 
 
@@ -115,6 +123,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("bench-out/mi"))
+    runner.add_arguments(parser, GRID)
 
 
 def _score(log: InteractionLog, rates: Rates | None, seed: int, samples: int, jk: int
@@ -194,6 +203,30 @@ def _timing(parts: int, repeats: int, seed: int) -> dict[str, float]:
     return out
 
 
+def trial(config: dict, seed: int) -> dict:
+    """One trial (run by `benchmarks.runner`): case `config["case"]` of `cases()`, either its
+    exact MI of every part (`kind` "exact") or, at `samples` posterior samples and J = K =
+    `jk`, both estimators' gains, SEs and top-ranked part with the session streams of root
+    seed `seed` (`kind` "score")."""
+    _name, log, rates = cases()[int(config["case"])]
+    if config["kind"] == "exact":
+        return {"exact": exact_mutual_informations(log, range(log.n_parts), rates=rates,
+                                                   observable=expected_observable(log)
+                                                   ).tolist()}
+    scored = _score(log, rates, seed, int(config["samples"]), int(config["jk"]))
+    return {e: {"gain": g.tolist(), "se": se.tolist(), "top": int(top)}
+            for e, (g, se, top) in scored.items()}
+
+
+def _settings(args: argparse.Namespace, point: dict) -> list[tuple[str, int, int]]:
+    samples = int(point.get("samples", args.samples))
+    out = [(f"S{samples}", samples, 100)]
+    if args.reference_samples:
+        out.append((f"S{args.reference_samples}", args.reference_samples,
+                    args.reference_samples))
+    return out
+
+
 def run(args: argparse.Namespace) -> dict:
     if min(args.seeds, args.samples, args.parts, args.repeats) < 1 or args.reference_samples < 0:
         raise ValueError("seeds, samples, parts and repeats must be >= 1 (reference samples >= 0)")
@@ -201,45 +234,53 @@ def run(args: argparse.Namespace) -> dict:
         raise ValueError("the spread across seeds needs --seeds >= 2")
     started = time.perf_counter()
     all_cases = cases()
-    settings = [(f"S{args.samples}", args.samples, 100)]
-    if args.reference_samples:
-        settings.append((f"S{args.reference_samples}", args.reference_samples,
-                         args.reference_samples))
-    exact = []
-    for _name, log, rates in tqdm(all_cases, desc="exact", unit="case"):
-        exact.append(exact_mutual_informations(log, range(log.n_parts), rates=rates,
-                                               observable=expected_observable(log)))
-    raw: dict = {"cases": [c[0] for c in all_cases], "exact": [e.tolist() for e in exact]}
-    figures: dict[str, float] = {}
-    for tag, samples, jk in settings:
-        got = {e: [] for e in ESTIMATORS}
-        ses = {e: [] for e in ESTIMATORS}
-        tops = {e: [] for e in ESTIMATORS}
-        for _name, log, rates in tqdm(all_cases, desc=f"estimates {tag}", unit="case"):
-            per = {e: ([], [], []) for e in ESTIMATORS}
-            for s in range(args.seeds):
-                scored = _score(log, rates, args.seed * 1000 + s, samples, jk)
-                for e in ESTIMATORS:
-                    for acc, v in zip(per[e], scored[e], strict=True):
-                        acc.append(v)
+    n_cases = len(all_cases)
+    seeds = [args.seed * 1000 + s for s in range(args.seeds)]
+
+    def trials_at(point: dict) -> list[tuple[dict, int]]:
+        # a grid point's trials are its own (the runner keeps one sweep's trials distinct),
+        # so each point has its exact values and its reference setting again
+        tag = {"point": dict(point)} if point else {}
+        out: list[tuple[dict, int]] = [({"kind": "exact", "case": c, **tag}, 0)
+                                       for c in range(n_cases)]
+        for _tag, samples, jk in _settings(args, point):
+            out += [({"kind": "score", "case": c, "samples": samples, "jk": jk, **tag}, s)
+                    for c in range(n_cases) for s in seeds]
+        return out
+
+    def aggregate(point: dict, outcomes: list[runner.Outcome], folder: Path) -> dict:
+        if len(outcomes) != len(trials_at(point)):
+            raise ValueError(f"{len(trials_at(point)) - len(outcomes)} trials failed: every case "
+                             f"and seed is needed for the figures")
+        rows = iter(o.rows for o in outcomes)
+        exact = [np.asarray(next(rows)["exact"]) for _ in range(n_cases)]
+        raw: dict = {"cases": [c[0] for c in all_cases], "exact": [e.tolist() for e in exact]}
+        figures: dict[str, float] = {}
+        settings = _settings(args, point)
+        for tag, _samples, _jk in settings:
+            per_case = [[next(rows) for _ in seeds] for _ in range(n_cases)]
             for e in ESTIMATORS:
-                got[e].append(np.array(per[e][0]))
-                ses[e].append(np.array(per[e][1]))
-                tops[e].append(np.array(per[e][2]))
-        for e in ESTIMATORS:
-            for key, v in _figures(exact, got[e], ses[e], tops[e]).items():
-                figures[f"{e}/{tag}/{key}"] = v
-            raw[f"{e}/{tag}"] = [g.tolist() for g in got[e]]
-    figures["exact/min"] = round(float(min(e.min() for e in exact)), 4)
-    figures["exact/max"] = round(float(max(e.max() for e in exact)), 4)
-    figures["cases"] = len(all_cases)
-    figures.update(_timing(args.parts, args.repeats, args.seed))
-    plots = [_plot(args.out / "mi_vs_exact.png", exact, raw, settings[0][0])]
-    cfg = {"seeds": args.seeds, "samples": args.samples,
-           "reference_samples": args.reference_samples, "J": 100, "K": 100, "alpha": 1.0,
-           "fixed_rates": FIXED.as_array().tolist(), "parts": args.parts,
-           "repeats": args.repeats, "seed": args.seed}
-    return summary("mi", cfg, {}, figures, plots, started, args.out, raw)
+                got = [np.array([r[e]["gain"] for r in rs]) for rs in per_case]
+                ses = [np.array([r[e]["se"] for r in rs]) for rs in per_case]
+                tops = [np.array([r[e]["top"] for r in rs]) for rs in per_case]
+                for key, v in _figures(exact, got, ses, tops).items():
+                    figures[f"{e}/{tag}/{key}"] = v
+                raw[f"{e}/{tag}"] = [g.tolist() for g in got]
+        figures["exact/min"] = round(float(min(e.min() for e in exact)), 4)
+        figures["exact/max"] = round(float(max(e.max() for e in exact)), 4)
+        figures["cases"] = n_cases
+        figures.update(_timing(args.parts, args.repeats, args.seed))
+        plots = [_plot(folder / "mi_vs_exact.png", exact, raw, settings[0][0])]
+        cfg = {"seeds": args.seeds, "samples": settings[0][1],
+               "reference_samples": args.reference_samples, "J": 100, "K": 100, "alpha": 1.0,
+               "fixed_rates": FIXED.as_array().tolist(), "parts": args.parts,
+               "repeats": args.repeats, "seed": args.seed}
+        return summary("mi", cfg, {}, figures, plots, started, folder, raw)
+
+    spec = {"seeds": args.seeds, "samples": args.samples,
+            "reference_samples": args.reference_samples, "seed": args.seed}
+    return runner.sweep(args, experiment="mi", ref="benchmarks.mi:trial", spec=spec,
+                        params=GRID, trials_at=trials_at, aggregate=aggregate, out=args.out)
 
 
 def _plot(path: Path, exact: list[np.ndarray], raw: dict, tag: str) -> str:

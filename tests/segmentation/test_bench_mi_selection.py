@@ -7,8 +7,10 @@ from server.cli import main
 
 
 def test_mi_bench_smoke(tmp_path, capsys):
-    code = main(["bench", "mi", "--seeds", "2", "--reference-samples", "0", "--parts", "20",
-                 "--repeats", "1", "--out", str(tmp_path)])
+    argv = ["bench", "mi", "--seeds", "2", "--reference-samples", "0", "--parts", "20",
+            "--repeats", "1", "--workers", "1", "--sweep-db", str(tmp_path / "s.db"),
+            "--out", str(tmp_path)]
+    code = main(argv)
     res = json.loads(capsys.readouterr().out)
     assert code == 0 and res["experiment"] == "mi"
     assert set(res) >= {"config", "curves", "figures", "plots", "seconds", "provenance"}
@@ -20,6 +22,27 @@ def test_mi_bench_smoke(tmp_path, capsys):
         assert 0 <= f[f"{est}/S200/regret/mean"] <= 1
     assert f["exact/min"] < 0.02 < 1.0 < f["exact/max"]
     assert (tmp_path / "mi_vs_exact.png").stat().st_size > 1000
+    # 16 exact values and 16 cases x 2 seeds of scores, kept as they finish: the same run
+    # again reuses every one and gives the same figures
+    assert res["sweep"]["ran"] == 48
+    assert main(argv) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["sweep"]["reused"] == 48 and again["sweep"]["ran"] == 0
+    assert {k: v for k, v in again["figures"].items() if "seconds" not in k} == {
+        k: v for k, v in f.items() if "seconds" not in k}
+
+
+def test_mi_bench_sweeps_the_sample_count(tmp_path, capsys):
+    """--grid samples=...: each point's figures under its own label and setting."""
+    code = main(["bench", "mi", "--seeds", "2", "--reference-samples", "0", "--parts", "20",
+                 "--repeats", "1", "--workers", "1", "--grid", "samples=60,200",
+                 "--sweep-db", str(tmp_path / "s.db"), "--out", str(tmp_path)])
+    res = json.loads(capsys.readouterr().out)
+    assert code == 0 and [p["label"] for p in res["grid"]] == ["samples=60", "samples=200"]
+    f = res["figures"]
+    for n in (60, 200):
+        assert 0 <= f[f"samples={n}/rao-blackwell/S{n}/regret/mean"] <= 1
+    assert main(["bench", "mi", "--grid", "seeds=2,3"]) == 2
 
 
 def test_mi_bench_bad_input_is_exit_2(capsys):
