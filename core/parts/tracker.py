@@ -304,6 +304,8 @@ class PartTracker:
         self.last: Perception | None = None
         self._tree: cKDTree | None = None
         self._cloud: Cloud | None = None
+        # key-point inliers behind each accepted move's turn this step (None: a surface fit)
+        self._support: dict[int, int | None] = {}
         # The previous observation's key points and their surface segments (segment fits).
         self._prev_kps: Keypoints | None = None
         self._prev_kp_seg = np.zeros(0, np.int64)
@@ -372,8 +374,7 @@ class PartTracker:
         prev_segment = self.part_segment.copy()
         centres_before = self.centres[:n_old].copy()
         moves: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        # key-point inliers behind each move's turn (None: a surface fit), for `_moved`
-        self._support: dict[int, int | None] = {}
+        self._support = {}
         unfound: set[int] = set()
         if n_old and rng is not None and len(kps):
             kp_tree = cKDTree(kps.points)

@@ -390,6 +390,31 @@ def _turn_box(robot: PybulletRobot, pivot: np.ndarray, link: int, degrees: float
     robot.move_object(0, float(x), float(y), 0.2 + turn)
 
 
+def _first_parts(robot: PybulletRobot, config: TrackerConfig
+                 ) -> tuple[PartTracker, np.ndarray, np.ndarray]:
+    """A tracker that has seen the robot's scene once, and each part's link and object."""
+    tracker = PartTracker(config)
+    tracker.first(_views(robot.observe()))
+    links, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
+                                robot.link_object)
+    return tracker, links, objs
+
+
+def _with(tracker: PartTracker, **changes) -> PartTracker:
+    """A copy of `tracker`'s state under other settings."""
+    state = tracker.save()
+    return PartTracker.load({**state, "config": {**state["config"], **changes}})
+
+
+def _turn_keypoints(tracker: PartTracker, j: int, degrees: float) -> None:
+    """Turn part j's stored key points about their centre, as a noisy fit would see them."""
+    pk = tracker.part_keypoints[j]
+    a = np.radians(degrees)
+    Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    c = pk.points.mean(axis=0)
+    tracker.part_keypoints[j] = type(pk)((pk.points - c) @ Rz.T + c, pk.descriptors, pk.view)
+
+
 def test_a_part_turned_in_place_moved(apart_scene: PybulletRobot) -> None:
     """Rotation rule: the shoe box turned by 25 degrees about one of its parts leaves that
     part's centre where it was (< 3 cm), so the displacement rule alone calls it still; with
@@ -398,17 +423,12 @@ def test_a_part_turned_in_place_moved(apart_scene: PybulletRobot) -> None:
     robot = apart_scene
     saved = robot.save_state()
     try:
-        tracker = PartTracker(TrackerConfig())
-        tracker.first(_views(robot.observe()))
-        links, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
-                                    robot.link_object)
+        tracker, links, objs = _first_parts(robot, TrackerConfig())
         on0 = np.flatnonzero(objs == 0)
         j = int(on0[np.argmax([len(tracker.part_keypoints[i]) for i in on0])])
         _turn_box(robot, tracker.centres[j, :2].copy(), links[j], 25.0)
         views = _views(robot.observe())
-        state = tracker.save()
-        plain = PartTracker.load({**state, "config": {**state["config"], "move_rotation": 0.0,
-                                                      "motion_consensus": False}})
+        plain = _with(tracker, move_rotation=0.0, motion_consensus=False)
         r = tracker.step(views, np.random.default_rng(0))
         r_plain = plain.step(views, np.random.default_rng(0))
         assert r.displacement[j] < 0.03
@@ -429,10 +449,7 @@ def test_the_parts_of_one_turn_decide_together(apart_scene: PybulletRobot) -> No
     robot = apart_scene
     saved = robot.save_state()
     try:
-        tracker = PartTracker(TrackerConfig())
-        tracker.first(_views(robot.observe()))
-        links, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
-                                    robot.link_object)
+        tracker, links, objs = _first_parts(robot, TrackerConfig())
         on0 = np.flatnonzero(objs == 0)
         ends = tracker.centres[on0, :2]
         far = np.linalg.norm(ends[:, None] - ends[None], axis=2)
@@ -440,9 +457,7 @@ def test_the_parts_of_one_turn_decide_together(apart_scene: PybulletRobot) -> No
         # about one end of the box: the other end swings furthest
         _turn_box(robot, ends[a].copy(), links[on0[a]], 8.0)
         views = _views(robot.observe())
-        state = tracker.save()
-        alone = PartTracker.load({**state, "config": {**state["config"],
-                                                      "motion_consensus": False}})
+        alone = _with(tracker, motion_consensus=False)
         r = tracker.step(views, np.random.default_rng(0))
         r_alone = alone.step(views, np.random.default_rng(0))
         seen = on0[r_alone.observed[on0] >= 0]
@@ -462,11 +477,7 @@ def test_a_fit_turned_by_noise_on_a_still_part_is_still(apart_scene: PybulletRob
     tracker = PartTracker(TrackerConfig())
     tracker.first(_views(robot.observe()))
     j = int(np.argmax([len(k) for k in tracker.part_keypoints]))
-    pk = tracker.part_keypoints[j]
-    a = np.radians(12.0)
-    Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
-    c = pk.points.mean(axis=0)
-    tracker.part_keypoints[j] = type(pk)((pk.points - c) @ Rz.T + c, pk.descriptors, pk.view)
+    _turn_keypoints(tracker, j, 12.0)
     r = tracker.step(_views(robot.observe()), np.random.default_rng(0))
     assert r.n_inliers[j] >= 6 and r.rotation[j] > 10.0
     assert r.displacement[j] < 0.03
@@ -483,24 +494,15 @@ def test_a_turn_on_few_key_points_does_not_count(apart_scene: PybulletRobot) -> 
     robot = apart_scene
     saved = robot.save_state()
     try:
-        tracker = PartTracker(TrackerConfig(turn_support=20))
-        tracker.first(_views(robot.observe()))
-        _, objs, _ = part_links(tracker.last.members, tracker.last.cloud.labels,
-                                robot.link_object)
+        tracker, _, objs = _first_parts(robot, TrackerConfig(turn_support=20))
         on2 = np.flatnonzero(objs == 2)
         j = int(on2[np.argmax([len(tracker.part_keypoints[i]) for i in on2])])
-        pk = tracker.part_keypoints[j].take(np.arange(10))
+        tracker.part_keypoints[j] = tracker.part_keypoints[j].take(np.arange(10))
         tracker.part_kp_step[j] = tracker.part_kp_step[j][:10]
-        a = np.radians(12.0)
-        Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0],
-                       [0.0, 0.0, 1.0]])
-        c = pk.points.mean(axis=0)
-        tracker.part_keypoints[j] = type(pk)((pk.points - c) @ Rz.T + c, pk.descriptors,
-                                             pk.view)
+        _turn_keypoints(tracker, j, 12.0)
         robot.move_object(2, 0.74, 0.0, 1.4)
         views = _views(robot.observe())
-        state = tracker.save()
-        every = PartTracker.load({**state, "config": {**state["config"], "turn_support": 0}})
+        every = _with(tracker, turn_support=0)
         r = tracker.step(views, np.random.default_rng(0))
         r_every = every.step(views, np.random.default_rng(0))
         assert r.displacement[j] < 0.03 and r.rotation[j] > 10.0 and r.n_inliers[j] < 20
