@@ -131,15 +131,7 @@ class PybulletRobot:
             for link in range(-1, n):
                 self._links.append((k, body, link))
         self._link_index = {(b, lk): i for i, (_, b, lk) in enumerate(self._links)}
-        self._settle(0.5)
-        # A model that rocks or rolls (the duck at 0.8 rad/s, a ball) still moves after half a
-        # second: the first observation would catch it mid-swing and the first push would see
-        # it "moved". Catalogue scenes are at rest by then (under 3 mm/s and 0.05 rad/s on 110
-        # benchmark scenes), so they take no extra step.
-        for _ in range(25):
-            if self._at_rest():
-                break
-            self._settle(0.1)
+        self._settle_to_rest()
 
     def _texture(self, obj: ObjectSpec, link: int = -1) -> int:
         """The texture of one link of the object (-1 the base; every link has its own)."""
@@ -425,6 +417,19 @@ class PybulletRobot:
         pb.stepSimulation(physicsClientId=self._cid)
         self._time += _DT
 
+    def _settle_to_rest(self) -> None:
+        """Settle half a second, then on in 0.1 s steps (at most 2.5 s more) until at rest.
+
+        A model that rocks or rolls (the duck at 0.8 rad/s, a ball) still moves after half a
+        second: the first observation would catch it mid-swing and the first push would see
+        it "moved". Catalogue scenes are at rest by then (under 3 mm/s and 0.05 rad/s on 110
+        benchmark scenes), so they take no extra step."""
+        self._settle(0.5)
+        for _ in range(25):
+            if self._at_rest():
+                break
+            self._settle(0.1)
+
     def _at_rest(self, speed: float = 0.01, turn: float = 0.1) -> bool:
         """Whether every object moves slower than `speed` m/s and turns slower than `turn`
         rad/s."""
@@ -566,15 +571,7 @@ class PybulletRobot:
         self._bodies[index] = new
         self._links = [(k, new if k == index else b, lk) for k, b, lk in self._links]
         self._link_index = {(b, lk): i for i, (_, b, lk) in enumerate(self._links)}
-        self._settle(0.5)
-        # A model that rocks or rolls (the duck at 0.8 rad/s, a ball) still moves after half a
-        # second: the first observation would catch it mid-swing and the first push would see
-        # it "moved". Catalogue scenes are at rest by then (under 3 mm/s and 0.05 rad/s on 110
-        # benchmark scenes), so they take no extra step.
-        for _ in range(25):
-            if self._at_rest():
-                break
-            self._settle(0.1)
+        self._settle_to_rest()
 
     def operator_move(self) -> bool:
         """Apply the scene's next scripted operator move; False when none is left."""
