@@ -245,7 +245,7 @@ def trial(config: dict[str, Any], seed: int) -> dict[str, Any]:
             b = None
             if policy == "mi" or stop_below is not None:
                 t0 = time.perf_counter()
-                b = beliefs.belief(log, seed, samples, cand, visual=visual)
+                b = beliefs.belief(log, seed, samples, cand, visual=visual, found=view.found)
                 stage["select"].append(time.perf_counter() - t0)
             if stop_below is not None and b is not None:
                 # the dashboard's ranking, each gain with its standard error, judged as the
@@ -294,7 +294,7 @@ def trial(config: dict[str, Any], seed: int) -> dict[str, Any]:
         # Parts found in the final observation (by a fit, or carried with their surface's
         # fit): where the tracker says they are. The others are lost; their centre is
         # where they were last seen, so their drift is the object's motion since.
-        found = (ep.tracker.last_seen == ep.tracker.n_steps)[ok]
+        found = ep.tracker.found[ok]
         rows["lost_end"] = float(np.mean(~found)) if len(d) else float("nan")
         d_found = d[found]
         rows["drift_found"] = float(np.mean(d_found > 0.03)) if len(d_found) else float("nan")

@@ -155,7 +155,7 @@ def _choose(policy: str, world, log: InteractionLog, post: Posterior | None,
         kwargs["estimator"] = "nested"
     if policy == "mi-precise":
         kwargs.update(n_obs=400, n_seg=400)
-    return rank_pushes(target, log, cand, rng, **kwargs)[0].part
+    return rank_pushes(target, log, cand, rng, found=world.found(), **kwargs)[0].part
 
 
 def _is_new(gt: np.ndarray, new: list[int] | None) -> np.ndarray:

@@ -35,6 +35,7 @@ LAYOUTS: dict[str, tuple[dict[str, Any], str]] = {
 class World(Protocol):
     def log(self) -> InteractionLog: ...
     def candidates(self) -> np.ndarray: ...
+    def found(self) -> np.ndarray | None: ...
     def push(self, part: int) -> None: ...
     def operator_move(self) -> None: ...
     def save(self) -> Any: ...
@@ -60,6 +61,9 @@ class SyntheticWorld:
 
     def candidates(self) -> np.ndarray:
         return self.scene.candidates()
+
+    def found(self) -> None:
+        return None  # the synthetic scene's log holds what its observations saw
 
     def push(self, part: int) -> None:
         self.scene.push(part)
@@ -104,6 +108,10 @@ class SimWorld:
 
     def candidates(self) -> np.ndarray:
         return np.flatnonzero(self._view.reachable[: self._log.n_parts])
+
+    def found(self) -> np.ndarray:
+        """(N,) the parts the latest observation found (a rescan's too: it logs no row)."""
+        return np.asarray(self._view.found[: self._log.n_parts], bool)
 
     def push(self, part: int) -> None:
         plan = self._view.plans[int(part)]
@@ -192,6 +200,6 @@ def choose(policy: str, world: World, post: Posterior | None, rng: np.random.Gen
     if policy == "mi":
         if post is None:
             raise ValueError("the mutual-information policy needs the posterior")
-        best = rank_pushes(post, world.log(), cand, rng)[0]
+        best = rank_pushes(post, world.log(), cand, rng, found=world.found())[0]
         return best.part, best.gain
     raise ValueError(f"unknown policy {policy!r}")

@@ -283,8 +283,9 @@ class PartTracker:
     """The parts of a scene and their key points, updated observation by observation.
 
     State (read-only for callers): `centres` (N, 3) current centre, `positions` (N, 3) centre
-    where first seen, `normals` (N, 3), `born` (N,) int, `n_steps` pushes seen, and per part
-    its key points. `last` holds the latest `Perception` (diagnostics).
+    where first seen, `normals` (N, 3), `born` (N,) int, `n_steps` pushes seen, `found` (N,)
+    bool found in the latest observation (a push's or a rescan's), and per part its key
+    points. `last` holds the latest `Perception` (diagnostics).
     """
 
     def __init__(self, config: TrackerConfig | None = None) -> None:
@@ -294,6 +295,9 @@ class PartTracker:
         self.normals = np.zeros((0, 3))
         self.born = np.zeros(0, np.int64)
         self.last_seen = np.zeros(0, np.int64)  # step count when last confirmed
+        # found in the latest observation, a push's or a rescan's (a rescan keeps the step
+        # count, so `last_seen == n_steps` would still hold for a part it did not find)
+        self.found = np.zeros(0, bool)
         self.part_segment = np.zeros(0, np.int64)  # segment in the last perception, -1 hidden
         self.n_steps = 0
         self.part_keypoints: list[Keypoints] = []
@@ -411,6 +415,7 @@ class PartTracker:
             self._motion_consensus(observed, centres_before, moves)
         if self.config.carry_lost and cfg.segments is not None and moves:
             confirmed |= self._carry_lost(confirmed, prev_segment, moves, unfound)
+        self.found = confirmed.copy()
         self._prev_kps, self._prev_kp_seg = kps, kp_seg
         if not pushed:
             # After a change by hand nothing is "seen moving": the observation only re-finds
@@ -995,6 +1000,7 @@ class PartTracker:
         self.normals = np.r_[self.normals, np.zeros_like(C)]
         self.born = np.r_[self.born, np.full(len(C), self.n_steps, np.int64)]
         self.last_seen = np.r_[self.last_seen, np.full(len(C), self.n_steps, np.int64)]
+        self.found = np.r_[self.found, np.ones(len(C), bool)]
         self.part_segment = np.r_[self.part_segment, np.full(len(C), -1, np.int64)]
         self.part_keypoints += [Keypoints.empty() for _ in range(len(C))]
         self.part_kp_step += [np.zeros(0, np.int64) for _ in range(len(C))]
@@ -1024,6 +1030,7 @@ class PartTracker:
         np.savez_compressed(buf, surf_lens=s_lens, surf_pts=s_pts.astype(np.float32),
                             surf_rgb=s_rgb.astype(np.uint8), centres=self.centres, positions=self.positions,
                             normals=self.normals, born=self.born, last_seen=self.last_seen,
+                            found=self.found,
                             part_segment=self.part_segment, lens=lens, kp_pts=kp_pts,
                             kp_desc=np.round(kp_desc).clip(0, 255).astype(np.uint8),
                             kp_step=kp_step, prev_pts=prev.points,
@@ -1042,6 +1049,8 @@ class PartTracker:
         t.last_seen = z["last_seen"]
         t.part_segment = z["part_segment"]
         t.n_steps = int(state["n_steps"])
+        # saved before `found` was kept: as it was read then
+        t.found = z["found"].astype(bool) if "found" in z else t.last_seen == t.n_steps
         ends = np.cumsum(z["lens"])
         starts = ends - z["lens"]
         t.part_keypoints = [

@@ -59,10 +59,12 @@ def belief(
     samples: int,
     candidates: list[int] | None,
     visual: VisualPrior | ShapePrior | None = None,
+    found: np.ndarray | None = None,
 ) -> Belief:
     """Posterior after the whole log, and (if `candidates`) the parts ranked by
     `core.segmentation.policy.rank_pushes` (Eq. 3 with the expected-observable rule);
-    `visual` multiplies in the spatial clue (Sec. III-D)."""
+    `visual` multiplies in the spatial clue (Sec. III-D); `found`: the parts the latest
+    observation found (`rank_pushes`)."""
     t0 = time.perf_counter()
     t = log.n_steps
     post = sample_posterior(log, gibbs_config(samples), stream(seed, STREAM_POSTERIOR, t),
@@ -70,7 +72,7 @@ def belief(
     gains: list[tuple[int, float]] = []
     gain_se: dict[int, float] = {}
     if candidates:
-        ranked = rank_pushes(post, log, candidates, stream(seed, STREAM_MI, t))
+        ranked = rank_pushes(post, log, candidates, stream(seed, STREAM_MI, t), found=found)
         gains = [(r.part, r.gain) for r in ranked]
         gain_se = {r.part: r.se for r in ranked}
     labels = np.asarray(post.labels)

@@ -31,18 +31,20 @@ def rank_pushes(
     n_obs: int = 100,
     n_seg: int = 100,
     estimator: Estimator = "rao-blackwell",
+    found: np.ndarray | None = None,
 ) -> list[RankedPush]:
     """The one ranking of pushes (the dashboard, `nudge segment` and every benchmark): the
     candidates sorted by the mutual information between their push's outcome and the
     segmentation (Sec. III-E, Eq. 3), best first; ties go to the lower part id. Each entry
     carries the gain's standard error. The outcome counts only the parts the next
     observation is expected to see (`expected_observable` of `log`, the log `posterior` was
-    sampled from). A NaN gain is ranked last, as no gain."""
+    sampled from, and `found`, the parts the latest observation found, where the caller
+    knows it). A NaN gain is ranked last, as no gain."""
     cand = np.asarray(candidates, dtype=np.int64)
     if len(cand) == 0:
         return []
     est = estimate_mutual_information(posterior, cand, rng, n_obs=n_obs, n_seg=n_seg,
-                                      observable=expected_observable(log), estimator=estimator)
+                                      observable=expected_observable(log, found), estimator=estimator)
     gains, ses = np.asarray(est.gain, float), np.asarray(est.se, float)
     key = np.where(np.isfinite(gains), gains, -np.inf)
     order = np.lexsort((cand, -key))
@@ -100,14 +102,26 @@ def should_stop(ranked: Sequence[RankedPush], threshold: float, *, z: float = ST
     return stop_decision(ranked, threshold, z=z).done
 
 
-def expected_observable(log: InteractionLog) -> np.ndarray:
+def expected_observable(log: InteractionLog, found: np.ndarray | None = None) -> np.ndarray:
     """(N,) bool: the parts the next observation is expected to see: those seen at the last
-    step, and those born since it. A part the tracker lost (after an operator move, say)
-    is not counted on to report a push's outcome."""
+    step, and those born since it. A part the tracker lost is not counted on to report a
+    push's outcome.
+
+    `found` ((N,) bool, or shorter: parts past its end count as not found), when given: the
+    parts the latest observation found (the episode's `PartsView.found`); a part it did not
+    find is not counted either. After a push that changes nothing (the parts seen then are
+    parts found); after a rescan it does: a rescan logs no row, so the log's last row is the
+    push before it, and a part the rescan did not find (one whose object the operator moved
+    away) would otherwise count as seen."""
     born = log.born_by(log.n_steps)
-    if log.n_steps == 0:
-        return born
-    return born & ((log.observed[-1] != UNSEEN) | (log.born >= log.n_steps))
+    out = born if log.n_steps == 0 else born & ((log.observed[-1] != UNSEEN)
+                                                 | (log.born >= log.n_steps))
+    if found is not None:
+        given = np.asarray(found, bool).reshape(-1)[: log.n_parts]
+        f = np.zeros(log.n_parts, bool)
+        f[: len(given)] = given
+        out = out & f
+    return out
 
 
 def random_push(candidates: np.ndarray | list[int], rng: np.random.Generator) -> int:

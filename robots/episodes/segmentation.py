@@ -129,7 +129,7 @@ class RobotEpisode:
             names, joints = (), np.zeros(0)
         base = getattr(self.robot, "base_pose", None)
         cfg = self.robot.config
-        return PartsView(t.centres.copy(), t.normals.copy(), t.last_seen == t.n_steps, plans,
+        return PartsView(t.centres.copy(), t.normals.copy(), t.found.copy(), plans,
                          tuple(clouds), np.asarray(getattr(self, "cameras", np.zeros((0, 4, 4))),
                                                    float).reshape(-1, 4, 4),
                          names, joints,
@@ -159,7 +159,7 @@ class RobotEpisode:
             raise ValueError("push takes a PlannedPush (plan it with parts() or plan())")
         part = plan.part
         self._check_part(part)
-        if self.tracker.last_seen[part] != self.tracker.n_steps:
+        if not self.tracker.found[part]:
             raise ValueError(f"part {part} was not found in the latest observation; "
                              "where it is now is not known")
         start = np.asarray(plan.start, float).reshape(-1)
@@ -266,7 +266,7 @@ class RobotEpisode:
     def _plan(self, part: int, direction: Any, strict: bool = False,
               obstacles: Any = None) -> PlannedPush | None:
         t = self.tracker
-        if t.last_seen[part] != t.n_steps:
+        if not t.found[part]:
             # Not found in the latest observation: its centre is where it was last seen, and
             # the rod would push whatever is there now (or nothing), recorded as a push of
             # this part. The paper pushes parts it observes.

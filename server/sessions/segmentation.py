@@ -197,7 +197,7 @@ class SegmentationSession(Session):
         try:
             b = await self.manager.compute(
                 beliefs.belief, log_, self.seed, self.settings.samples, self.candidates(),
-                self.visual_prior(log_),
+                self.visual_prior(log_), None if self.view is None else self.view.found,
             )
         finally:
             self.status = "idle"

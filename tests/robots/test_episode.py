@@ -352,3 +352,42 @@ def test_episode_on_a_protocol_only_robot() -> None:
         again = ep.rescan()
         assert again.action is None
         assert len(again.observed) == again.n_parts and set(again.observed.tolist()) == {-1}
+
+
+def test_parts_a_rescan_does_not_find_again_are_not_found_planned_or_counted_on() -> None:
+    """A rescan keeps the step count, so "seen at the latest step" cannot tell a part the
+    rescan found from one it did not: the parts of an object the operator moved away that
+    were not found at its new place are not found (shown, planned, pushed or counted on to
+    report the next push), and a push then finds what it sees."""
+    from core.parts.tracker import PartTracker
+    from core.segmentation.interaction_log import UNSEEN
+    from core.segmentation.policy import expected_observable
+
+    ep = SimEpisode(scene="cluster3_far2", seed=0)
+    try:
+        first = ep.reset()
+        before = ep.parts().centres.copy()
+        log = InteractionLog(first.n_parts, np.zeros(0, np.int64),
+                             np.zeros((0, first.n_parts), np.int8), positions=first.positions)
+        out = ep.rescan()  # the first operator move: object 3 beside the cluster
+        log = log.extend(None, out.observed, out.n_parts, out.positions)
+        view = ep.parts()
+        truth = np.array([-1 if g is None else g for g in ep.ground_truth()])
+        lost = np.flatnonzero(~view.found)
+        assert len(lost) > 0 and set(truth[lost].tolist()) == {3}
+        # they are where they were before object 3 was moved (with its turn, 6 cm away)
+        assert np.array_equal(view.centres[lost], before[lost])
+        assert all(view.plans[i] is None for i in lost)
+        with pytest.raises(ValueError, match="not found"):
+            ep.plan(int(lost[0]))
+        assert expected_observable(log)[lost].all()  # the log's last row alone counts them
+        assert not expected_observable(log, view.found)[lost].any()
+        # kept with the tracker's state
+        assert np.array_equal(PartTracker.load(ep.tracker.save()).found, ep.tracker.found)
+        part = next(i for i, p in enumerate(view.plans) if p is not None)
+        res = ep.push(view.plans[part])
+        log = log.extend(res.action, res.observed, res.n_parts, res.positions)
+        seen = log.observed[-1] != UNSEEN
+        assert seen.any() and not np.any(seen & ~ep.parts().found)
+    finally:
+        ep.close()

@@ -218,6 +218,28 @@ def test_parts_that_will_not_be_seen_carry_no_information():
         mutual_information(post, [2], rng, observable=np.ones(3, bool))
 
 
+def test_parts_the_latest_observation_did_not_find_are_not_counted_on():
+    # a rescan logs no row: the last row (the push before it) saw parts 0-2, and the rescan
+    # found 0 and 2 only (part 1's object was moved away by hand)
+    log = make_log(4, [(0, [1, 1, 0, None]), (2, [0, 0, 1, None])])
+    assert expected_observable(log).tolist() == [True, True, True, False]
+    assert expected_observable(log, np.array([True, False, True, True])).tolist() == [
+        True, False, True, False]
+    assert expected_observable(log, np.array([True, True])).tolist() == [True, True, False, False]
+    rng = np.random.default_rng(0)
+    post = sample_posterior(log, GibbsConfig(n_samples=400), rng)
+    found = np.array([True, False, True, True])
+    ranked = rank_pushes(post, log, [0, 2], np.random.default_rng(1), found=found)
+    # the ranking is the one with part 1 left out of the outcome, not the log's rule alone
+    est = estimate_mutual_information(post, [0, 2], np.random.default_rng(1),
+                                      observable=expected_observable(log, found))
+    est_log = estimate_mutual_information(post, [0, 2], np.random.default_rng(1),
+                                          observable=expected_observable(log))
+    by_part = {r.part: r.gain for r in ranked}
+    assert [by_part[0], by_part[2]] == pytest.approx(list(est.gain))
+    assert not np.allclose(est.gain, est_log.gain)
+
+
 def test_belief_reports_a_standard_error_per_ranked_part():
     log = CASES[2][0]
     b = belief(log, seed=3, samples=SAMPLES, candidates=[0, 1, 2, 3])
