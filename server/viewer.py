@@ -38,11 +38,13 @@ Threads, and how work moves between them (nothing is shared without a hand-off):
   It draws the latest snapshot as updates (moved points, changed colours, a few joint
   frames after a push; viser sends nothing for an unchanged value) and, between snapshots,
   steps the sample colouring while playing.
-- viser runs its own event loop in its own thread and runs click and GUI callbacks in its
-  thread pool. A click is passed back to uvicorn's loop with `loop.call_soon_threadsafe`,
-  where the session publishes a "selection" event to the operator pages; GUI callbacks only
-  set display flags and wake the drawing thread. The 3-D view never acts: moving the robot
-  or labelling goes through REST with the operator token.
+- viser runs its own event loop in its own thread and runs click, GUI and client-connect
+  callbacks in its thread pool. A page's camera is aimed by the drawing thread and, when a
+  page connects, by the connect callback, one at a time under `_camera_lock`. A click is
+  passed back to uvicorn's loop with `loop.call_soon_threadsafe`, where the session
+  publishes a "selection" event to the operator pages; GUI callbacks only set display flags
+  and wake the drawing thread. The 3-D view never acts: moving the robot or labelling goes
+  through REST with the operator token.
 """
 
 from __future__ import annotations
@@ -90,6 +92,8 @@ SPHERE_RADIUS = 0.05
 SPHERE_ROW_Z = 0.2
 SPHERE_SPACING = 0.13
 RASTER_CENTRE = (0.0, -0.2, 0.03)
+#: the camera's up direction (the robot frame's z)
+CAMERA_UP = (0.0, 0.0, 1.0)
 #: where the view sphere of recognition sessions is drawn when there is a single object
 VIEW_SPHERE_CENTRE = (0.0, 0.0, SPHERE_ROW_Z)
 
@@ -425,6 +429,9 @@ class Viewer:
         self._arm_dir: tempfile.TemporaryDirectory[str] | None = None
         self._gui: dict[str, Any] = {}
         self._framed: str | None = None  # the session the camera was last aimed at
+        #: (eye, target) of that aim, robot frame, metres; written under `_camera_lock`
+        self._framing: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+        self._camera_lock = threading.Lock()
         self._sample = 0
         self.updates = 0  # scene updates sent (for the benchmark)
 
@@ -442,9 +449,8 @@ class Viewer:
         self.server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
         self.server.scene.set_up_direction("+z")
         # the table top, seen from the operator's side of the robot
-        self.server.initial_camera.position = (1.25, -0.85, 0.75)
-        self.server.initial_camera.look_at = (0.5, 0.0, 0.05)
-        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        self._set_initial_camera((1.25, -0.85, 0.75), (0.5, 0.0, 0.05))
+        self.server.on_client_connect(self._aim_new_client)
         self.server.scene.add_frame("/robot", axes_length=0.06, axes_radius=0.003)
         self._add_gui()
 
@@ -699,13 +705,44 @@ class Viewer:
             width = max(0.4, (k + 1) * SPHERE_SPACING)
             target = np.array([0.0, 0.0, SPHERE_ROW_Z / 2])
             eye = target + width * np.array([0.7, -0.2, 0.3])
-        self.server.initial_camera.look_at = _xyz(target)
-        self.server.initial_camera.position = _xyz(eye)
-        if self._framed != snap.session_id:
-            self._framed = snap.session_id
-            for client in self.server.get_clients().values():
-                client.camera.position = _xyz(eye)
-                client.camera.look_at = _xyz(target)
+        framing = (_xyz(eye), _xyz(target))
+        with self._camera_lock:
+            if framing != self._framing:
+                self._framing = framing
+                self._set_initial_camera(*framing)
+            if self._framed != snap.session_id:
+                self._framed = snap.session_id
+                for client in self.server.get_clients().values():
+                    _aim(client, *framing)
+
+    def _set_initial_camera(self, eye: tuple[float, float, float],
+                            target: tuple[float, float, float]) -> None:
+        """The camera of pages opened from now on and of their "Reset View" (robot frame,
+        metres).
+
+        A viser page applies its initial camera once, when the first of these three messages
+        reaches it, taking viser's defaults for the ones still to come; and a new page gets
+        the scene as a replay in windows, which it may draw one at a time. So the three go out
+        together in one atomic block (one window, unless a window's size limit falls between
+        them), position first: a page that took the position alone is at the right distance,
+        whereas one that took the up direction alone (set once at start, it stayed early in
+        the replay while each new aim moved the other two to its end) was left at viser's
+        default position (3, 3, 3), 5 m from what it looks at."""
+        camera = self.server.initial_camera
+        with self.server.atomic():
+            camera.position = eye
+            camera.look_at = target
+            camera.up = CAMERA_UP
+
+    def _aim_new_client(self, client: Any) -> None:
+        """viser's thread pool, at a page's first camera report: aim it at the scene shown.
+
+        The drawing thread aims only the pages viser lists, and viser lists a page from its
+        first camera report on: a page that connected just before the view switched session
+        would keep the old session's initial camera."""
+        with self._camera_lock:
+            if self._framing is not None:
+                _aim(client, *self._framing)
 
     def _move_geometry(self, snap: Snapshot) -> None:
         """Same parts, new poses: update the cloud's points and the handles' positions (a
@@ -1068,6 +1105,14 @@ class Viewer:
             self._node("/in_hand/object_label", lambda name: scene.add_label(
                 name, f"in the hand: {scene_json['object']}",
                 position=_xyz(T_obj[:3, 3] - (0, 0, 0.1)), anchor="top-center", font_screen_scale=0.8))
+
+
+def _aim(client: Any, eye: tuple[float, float, float], target: tuple[float, float, float]) -> None:
+    """Point one page's camera from `eye` at `target` (robot frame, metres), z up."""
+    with client.atomic():
+        client.camera.position = eye  # viser moves the look-at along: set it after
+        client.camera.look_at = target
+        client.camera.up_direction = CAMERA_UP
 
 
 def _same(a: Any, b: Any) -> bool:
