@@ -234,10 +234,9 @@ def test_a_part_not_found_now_is_not_pushed(episode: SimEpisode) -> None:
     view = episode.parts()
     k = int(_reachable(view)[0])
     plan = view.plans[k]
-    seen = t.last_seen[k]
     state = episode.save_scene()
     try:
-        t.last_seen[k] = t.n_steps - 1
+        t.found[k] = False
         info = episode.parts()
         assert info.plans[k] is None
         assert not info.reachable[k] and not info.found[k]
@@ -245,12 +244,12 @@ def test_a_part_not_found_now_is_not_pushed(episode: SimEpisode) -> None:
             episode.push(plan)
         with pytest.raises(ValueError, match="not found in the latest observation"):
             episode.plan(k)
-        t.last_seen[k] = seen
+        t.found[k] = True
         after = episode.save_scene()
         _nothing_moved(state, after)
         assert episode.parts().reachable[k]
     finally:
-        t.last_seen[k] = seen
+        t.found[k] = True
 
 
 def test_save_restore_gives_the_same_next_push(episode: SimEpisode) -> None:
