@@ -294,7 +294,7 @@ class PartOut(_Out):
     normal: list[float] | None
     reachable: bool = Field(description="a push is planned for it (`plan`)")
     plan: PlanOut | None = None
-    found: bool
+    found: bool = Field(description="found in the latest observation (a push's or a rescan's)")
     born: int
     label: int | str | None
     consensus: int | None
