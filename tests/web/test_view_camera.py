@@ -5,29 +5,14 @@ turned across redraws of the same session."""
 from __future__ import annotations
 
 import asyncio
-import socket
-import threading
 import time
-from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
-import uvicorn
 
-from server.app import create_app
-from server.settings import Settings
-
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--enable-unsafe-swiftshader", "--no-sandbox", "--headless=new", "--disable-background-networking"]
 TOKEN = "camera-operator-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def replay_first_window_alone(monkeypatch: pytest.MonkeyPatch, *, size: int = 16,
@@ -67,76 +52,54 @@ def camera_at_rest(viewer, known: set[int], timeout_s: float = 60.0):  # type: i
 
 
 def test_a_page_opens_framed_on_its_session_and_keeps_a_turned_view(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    monkeypatch: pytest.MonkeyPatch, live_dashboard, browser
 ) -> None:
-    from playwright.sync_api import sync_playwright
-
     replay_first_window_alone(monkeypatch)
-    port, vport = free_port(), free_port()
-    settings = Settings(
-        db=tmp_path / "camera.db", robot="synthetic", operator_token=TOKEN, viser_port=vport,
-        samples=40, compute="thread", viewer_cycle_s=5.0, default_session=False,
-    )
-    app = create_app(settings)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=lambda: asyncio.run(server.serve()), daemon=True)
-    thread.start()
-    try:
-        base = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 30
-        while not server.started:
-            assert time.monotonic() < deadline
-            time.sleep(0.05)
-        seg = httpx.post(f"{base}/api/sessions", json={"seed": 5}, headers=AUTH).json()["id"]
-        rec = httpx.post(f"{base}/api/sessions", json={"kind": "recognition", "seed": 1},
-                         headers=AUTH).json()["id"]
-        for sid in (seg, rec):
-            assert httpx.get(f"{base}/api/sessions/{sid}/proposal", timeout=120).status_code == 200
-        viewer = app.state.viewer
-        known: set[int] = set()
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            try:
-                def open_page(sid: str):  # type: ignore[no-untyped-def]
-                    page = browser.new_page(viewport={"width": 1280, "height": 800})
-                    page.goto(f"{base}/?token={TOKEN}&session={sid}")
-                    page.frame_locator("#view3d").locator("canvas").first.wait_for(timeout=60_000)
-                    camera = camera_at_rest(viewer, known)
-                    assert viewer._drawn is not None and viewer._drawn.session_id == sid
-                    # aimed where the view frames this session (the camera of pages opened
-                    # from now on), from less than a metre (viser's own default camera is
-                    # 5.2 m from the origin)
-                    framing = viewer.server.initial_camera
-                    distance = np.linalg.norm(camera.position - camera.look_at)
-                    assert distance < 1.0, f"the page opened {distance:.2f} m from what it looks at"
-                    np.testing.assert_allclose(camera.look_at, framing.look_at, atol=1e-3)
-                    np.testing.assert_allclose(camera.position, framing.position, atol=1e-3)
-                    return page, camera
+    app, base = live_dashboard(robot="synthetic", operator_token=TOKEN, samples=40,
+                               compute="thread", viewer_cycle_s=5.0, default_session=False)
+    seg = httpx.post(f"{base}/api/sessions", json={"seed": 5}, headers=AUTH).json()["id"]
+    rec = httpx.post(f"{base}/api/sessions", json={"kind": "recognition", "seed": 1},
+                     headers=AUTH).json()["id"]
+    for sid in (seg, rec):
+        assert httpx.get(f"{base}/api/sessions/{sid}/proposal", timeout=120).status_code == 200
+    viewer = app.state.viewer
+    known: set[int] = set()
 
-                _, camera = open_page(seg)
-                centres = viewer._drawn.centres  # the target is the middle of the parts
-                assert np.all(centres.min(axis=0)[:2] <= camera.look_at[:2])
-                assert np.all(camera.look_at[:2] <= centres.max(axis=0)[:2])
+    def open_page(sid: str):  # type: ignore[no-untyped-def]
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(f"{base}/?token={TOKEN}&session={sid}")
+        page.frame_locator("#view3d").locator("canvas").first.wait_for(timeout=60_000)
+        camera = camera_at_rest(viewer, known)
+        assert viewer._drawn is not None and viewer._drawn.session_id == sid
+        # aimed where the view frames this session (the camera of pages opened
+        # from now on), from less than a metre (viser's own default camera is
+        # 5.2 m from the origin)
+        framing = viewer.server.initial_camera
+        distance = np.linalg.norm(camera.position - camera.look_at)
+        assert distance < 1.0, f"the page opened {distance:.2f} m from what it looks at"
+        np.testing.assert_allclose(camera.look_at, framing.look_at, atol=1e-3)
+        np.testing.assert_allclose(camera.position, framing.position, atol=1e-3)
+        return page, camera
 
-                # the operator turns the view; a redraw of the same session leaves it turned
-                turned = camera.position + np.array([0.1, 0.3, 0.05])
-                camera.position = turned
-                camera.look_at = viewer.server.initial_camera.look_at
-                time.sleep(1.0)
-                drawn = viewer.updates
-                assert httpx.put(f"{base}/api/viewer", json={"session_id": seg, "colouring": "consensus"},
-                                 headers=AUTH).status_code == 200
-                deadline = time.monotonic() + 20
-                while viewer.updates == drawn:
-                    assert time.monotonic() < deadline, "the view was not redrawn"
-                    time.sleep(0.1)
-                time.sleep(1.5)
-                np.testing.assert_allclose(camera.position, turned, atol=1e-3)
+    _, camera = open_page(seg)
+    centres = viewer._drawn.centres  # the target is the middle of the parts
+    assert np.all(centres.min(axis=0)[:2] <= camera.look_at[:2])
+    assert np.all(camera.look_at[:2] <= centres.max(axis=0)[:2])
 
-                # a page on another session: the view switches to it and it opens framed
-                open_page(rec)
-            finally:
-                browser.close()
-    finally:
-        server.should_exit = True
-        thread.join(30)
+    # the operator turns the view; a redraw of the same session leaves it turned
+    turned = camera.position + np.array([0.1, 0.3, 0.05])
+    camera.position = turned
+    camera.look_at = viewer.server.initial_camera.look_at
+    time.sleep(1.0)
+    drawn = viewer.updates
+    assert httpx.put(f"{base}/api/viewer", json={"session_id": seg, "colouring": "consensus"},
+                     headers=AUTH).status_code == 200
+    deadline = time.monotonic() + 20
+    while viewer.updates == drawn:
+        assert time.monotonic() < deadline, "the view was not redrawn"
+        time.sleep(0.1)
+    time.sleep(1.5)
+    np.testing.assert_allclose(camera.position, turned, atol=1e-3)
+
+    # a page on another session: the view switches to it and it opens framed
+    open_page(rec)

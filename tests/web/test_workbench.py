@@ -18,8 +18,6 @@ from pathlib import Path
 import httpx
 import pytest
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--enable-unsafe-swiftshader", "--no-sandbox", "--headless=new", "--disable-background-networking"]
 ADMIN = "workbench-admin-token"
 CLI = [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main())"]
 
@@ -118,19 +116,6 @@ def text_is(page, selector: str, text: str, timeout: int = 20_000) -> None:
     page.wait_for_function(
         "([s, t]) => { const e = document.querySelector(s); return !!e && e.textContent.trim() === t; }",
         arg=[selector, text], timeout=timeout)
-
-
-@pytest.fixture()
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    assert Path(CHROMIUM).exists(), "Debian's chromium is needed: bash .ci/setup test installs it"
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
 
 
 def open_page(browser, url: str):
