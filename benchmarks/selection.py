@@ -34,7 +34,10 @@ parts of old objects first seen at the operator move or later (`on_old_new_parts
 the old objects' older parts; the paired difference after the first three selected pushes
 (`pushes_11_13`: pushes 11-13 with the default ten random pushes; each trial's mean of the
 three, then mean and SE over trials), the pushes where it is below zero, the final
-qualities, the trials won and lost at the end, and the seconds per MI selection.
+qualities, the trials won and lost at the end, the seconds per MI selection, and the new
+objects' parts at the operator move: the share of those seen before it that the rescan found
+again (`new_object_parts_found_again_at_move`; the rest keep where they were and are not
+counted on to report a push) and the parts born on them at the rescan per trial.
 A trial (`trial`) is one scene with every policy's branch, run by `benchmarks.runner` on
 local processes (`--workers`) or Ray and kept in the sweep store as it finishes, so a long
 run stopped at any point goes on where it stopped; trial k draws on
@@ -158,6 +161,19 @@ def _choose(policy: str, world, log: InteractionLog, post: Posterior | None,
     return rank_pushes(target, log, cand, rng, found=world.found(), **kwargs)[0].part
 
 
+def _new_parts_at_move(log: InteractionLog, found: np.ndarray | None, n_before: int,
+                       new: list[int] | None) -> dict:
+    """The new objects' parts right after the operator move: those seen before it
+    (`seen_before`), how many of them the rescan found again (`found_again`; None where the
+    world does not say) and the parts born on the new objects at the rescan (`born`)."""
+    gt = np.array([-1 if g is None else g for g in log.ground_truth], np.int64)
+    on_new = (gt >= 0) & _is_new(gt, new)
+    before = np.arange(log.n_parts) < n_before
+    return {"seen_before": int(np.sum(on_new & before)),
+            "found_again": None if found is None else int(np.sum(on_new & before & found)),
+            "born": int(np.sum(on_new & ~before))}
+
+
 def _is_new(gt: np.ndarray, new: list[int] | None) -> np.ndarray:
     """Which object labels (-1: none) are new objects: those the scene's operator moves bring
     (`new`, a scene file's), or for cluster3_far2 objects N_IN_REACH and on."""
@@ -223,10 +239,12 @@ def trial(config: dict, seed: int) -> dict:
                 world.push(part)
             log = world.log()
             prefix.append(quality(log, sample_posterior(log, gibbs, rng).coassignment()))
+        n_before = world.log().n_parts
         world.operator_move()
         saved = world.save()
         at_move = world.log()
         t_move = at_move.n_steps
+        rows["new_parts_at_move"] = _new_parts_at_move(at_move, world.found(), n_before, new)
         for policy in policies:
             world.restore(saved)
             prng = np.random.default_rng(streams[policy])
@@ -307,9 +325,11 @@ def run(args: argparse.Namespace) -> dict:
         q = {p: np.zeros((n, horizon + 1)) for p in policies}
         where = {p: np.full((n, args.selected_pushes, 3), np.nan) for p in policies}
         select_s: dict[str, list[float]] = {p: [] for p in policies if p != "random"}
-        late_parts, no_push = [], 0
+        late_parts, no_push, at_move = [], 0, []
         for t, o in enumerate(outcomes):
             r = o.rows
+            if r.get("new_parts_at_move") is not None:  # (trials stored before it lack it)
+                at_move.append(r["new_parts_at_move"])
             for p in policies:
                 q[p][t] = r["q"][p]
                 for k, w in enumerate(r["where"][p]):
@@ -322,7 +342,7 @@ def run(args: argparse.Namespace) -> dict:
         gibbs, _ = _rank_configs(args.samples, rates, mode_rates)
         return _report(args, policies, q, where, select_s, late_parts, no_push, rates,
                        mode_rates, gibbs, started, n,
-                       _scenes_config(per_trial, cal_files, new_of))
+                       _scenes_config(per_trial, cal_files, new_of), at_move)
 
     spec = {"world": args.world, "seed": args.seed, "trials": n_trials, **common}
     return runner.sweep(args, experiment="selection", ref="benchmarks.selection:trial",
@@ -348,7 +368,7 @@ def _scenes_config(per_trial: list, cal_files: list, new_of: dict) -> dict:
 
 
 def _report(args, policies, q, where, select_s, late_parts, no_push, rates, mode_rates,
-            config, started, n_trials, scenes) -> dict:
+            config, started, n_trials, scenes, at_move) -> dict:
     first = args.random_pushes + 1
     span = slice(first, min(first + 3, args.random_pushes + args.selected_pushes + 1))
     curves = {p: curve(q[p]) for p in policies}
@@ -375,6 +395,12 @@ def _report(args, policies, q, where, select_s, late_parts, no_push, rates, mode
         figures[f"{p}/seconds_per_selection"] = round(float(np.median(select_s[p])), 3)
     figures["selections_with_nothing_in_reach"] = no_push
     figures["parts_born_on_old_objects_after_move"] = round(float(np.mean(late_parts)), 2)
+    seen = sum(a["seen_before"] for a in at_move)
+    known = at_move and all(a["found_again"] is not None for a in at_move)
+    figures["new_object_parts_found_again_at_move"] = (
+        round(sum(a["found_again"] for a in at_move) / seen, 3) if known and seen else None)
+    figures["new_object_parts_born_at_move"] = (
+        round(float(np.mean([a["born"] for a in at_move])), 2) if at_move else None)
     figures["map_rates"] = [round(float(x), 4) for x in rates.as_array()]
     figures["mode_rates"] = [round(float(x), 4) for x in mode_rates.as_array()]
     plots = [

@@ -85,6 +85,9 @@ def test_selection_on_a_scene_file_names_the_file_and_its_new_objects(tmp_path, 
         assert len(res["curves"][p]["mean"]) == 2 + 1 + 1
         assert 0.0 <= res["figures"][f"{p}/share_on_new"] <= 1.0
     assert res["sweep"]["trials"] == 1 and res["sweep"]["ran"] == 1
+    # the new objects' parts at the move: a share of those seen before it, found again
+    assert 0.0 <= res["figures"]["new_object_parts_found_again_at_move"] <= 1.0
+    assert res["figures"]["new_object_parts_born_at_move"] >= 0
 
 
 def test_selection_refuses_a_file_without_operator_moves_and_overlaps(tmp_path, capsys) -> None:

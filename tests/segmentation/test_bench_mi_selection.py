@@ -66,6 +66,7 @@ def test_selection_bench_policies_smoke(tmp_path, capsys):
                   f[f"{p}/share_on_old_parts"]]
         assert abs(sum(shares) - 1) < 1e-6
     assert res["sweep"]["ran"] == 2
+    assert f["new_object_parts_found_again_at_move"] is None  # the synthetic world's log says
     # the trials are kept as they finish: the same run again reuses them and agrees
     assert main(argv) == 0
     again = json.loads(capsys.readouterr().out)
